@@ -26,6 +26,7 @@ from .functional import (
     prepare,
 )
 from .identify import FitResult, identify
+from .options import FitOptions, check_fit_options
 from .kalman import kalman_predictor
 from .lqg import LqgSystem, ParametrisedModel
 from .models import Drcm4
@@ -46,6 +47,8 @@ __all__ = [
     "ParametrisedModel",
     "FitResult",
     "identify",
+    "check_fit_options",
+    "FitOptions",
     "estimate",
     "Estimate",
     "Whiteness",

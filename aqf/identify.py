@@ -52,7 +52,6 @@ from typing import Callable, Literal
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
-from .errors import InputError, ParameterDomainError
 from .covariance import estimate_covariance, fisher_information
 from .functional import (
     Problem,
@@ -64,17 +63,10 @@ from .functional import (
     run_filter,
 )
 from .optimizers import DECREMENT_TOL, fisher_scoring, gradient_descent
-from .lqg import check_theta
+from .options import METHODS, OPTIMIZERS, check_fit_options
 
 __all__ = ["FitResult", "identify", "METHODS", "OPTIMIZERS", "fisher_information"]
 
-METHODS = ("aqf", "mle")
-OPTIMIZERS = {
-    "aqf": ("least_squares", "lbfgsb", "gradient"),
-    "mle": ("scoring", "lbfgsb", "gradient"),
-}
-DEFAULT_OPTIMIZER = {"aqf": "least_squares", "mle": "scoring"}
-SEARCHES = ("grid", None)
 
 #: Distance in log(theta) under which an estimate counts as "on a bound" (0.1 %).
 _ON_BOUND_LOG_TOL = 1e-3
@@ -122,25 +114,6 @@ class FitResult:
     search: str | None = None
     n_search_evaluations: int = 0
     scale_calibrated: bool = False
-
-
-def _check_bounds(model, bounds) -> np.ndarray:
-    p = len(model.param_names)
-    if bounds is None:
-        return np.asarray(model.default_bounds(), dtype=float)
-    try:
-        b = np.asarray(bounds, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"bounds must be {p} pairs (low, high) of numbers", field="bounds") from None
-    if b.shape != (p, 2) or not np.all(np.isfinite(b)):
-        raise InputError(f"bounds must be {p} finite pairs (low, high), got shape {b.shape}", field="bounds")
-    for i, name in enumerate(model.param_names):
-        lo, hi = b[i]
-        if not lo > 0:
-            raise ParameterDomainError(f"bounds: the lower bound of {name} must be > 0, got {lo!r}", field="bounds")
-        if not lo < hi:
-            raise ParameterDomainError(f"bounds: {name} needs low < high, got ({lo!r}, {hi!r})", field="bounds")
-    return b
 
 
 class _Objective:
@@ -343,28 +316,14 @@ def identify(
     ------
     InputError, SeriesTooShortError, ParameterDomainError, UnobservableError
     """
-    if method not in METHODS:
-        raise InputError(f"method must be one of {METHODS}, got {method!r}", field="method")
-    optimizer = optimizer or DEFAULT_OPTIMIZER[method]
-    if optimizer not in OPTIMIZERS[method]:
-        raise InputError(
-            f"optimizer {optimizer!r} is not available for method {method!r}; choose from {OPTIMIZERS[method]}",
-            field="optimizer",
-        )
-    if search not in SEARCHES:
-        raise InputError(f"search must be one of {SEARCHES}, got {search!r}", field="search")
-    if not isinstance(burn_in, (int, np.integer)) or isinstance(burn_in, bool) or burn_in < 0:
-        raise InputError(f"burn_in must be a non-negative integer, got {burn_in!r}", field="burn_in")
-    if not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 1:
-        raise InputError(f"max_evaluations must be a positive integer, got {max_evaluations!r}", field="max_evaluations")
+    opts = check_fit_options(
+        model, theta0=theta0, method=method, optimizer=optimizer, bounds=bounds, search=search,
+        burn_in=burn_in, max_evaluations=max_evaluations,
+    )
+    theta0, b, optimizer, burn_in, max_evaluations = (
+        opts.theta0, opts.bounds, opts.optimizer, opts.burn_in, opts.max_evaluations
+    )
     p = len(model.param_names)
-    theta0 = check_theta(theta0, p, "theta0")
-    model.check_domain(theta0, "theta0")
-    b = _check_bounds(model, bounds)
-    if np.any(theta0 < b[:, 0]) or np.any(theta0 > b[:, 1]):
-        raise ParameterDomainError(
-            f"theta0 = {theta0.tolist()} lies outside the bounds {b.tolist()}", field="theta0"
-        )
     problem = prepare(model, z)
     if method == "mle" and hasattr(problem.model, "likelihood_prior") and hasattr(model, "likelihood_prior"):
         # e.g. Drcm4 with prior "auto": a less informative data-derived prior for the likelihood
