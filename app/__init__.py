@@ -1,1 +1,1 @@
-"""The REST batch service around :mod:`aqf` (issue 3): FastAPI app, job store, worker pool."""
+"""The REST batch service around :mod:`aqf`: FastAPI app, domain, job store, worker pool."""

@@ -23,9 +23,6 @@ def _serve(args: argparse.Namespace) -> int:
     except ValidationError as e:
         sys.stderr.write(f"aqf serve: bad AQF_* settings:\n{e}\n")
         return 2
-    if settings.executor != "local":
-        sys.stderr.write(f"aqf serve: AQF_EXECUTOR={settings.executor!r} is not available yet; use 'local'\n")
-        return 2
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log)
@@ -33,24 +30,22 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from .configs import check_pair, parse_config_json
-    from .jobs import run_job
+    """The jobs of a CSV (one per subject) with one config, run here: the same domain calls as the service."""
+    from .domain.configs import parse_config_json
+    from .domain.ingest import CSV_FORMAT, Upload, UploadOptions, read_series
+    from .domain.jobs import run_job
+    from .domain.specs import pair_with_config
     from .problems import ProblemError
-    from .series import parse_series_csv
     from .settings import get_settings
 
     settings = get_settings()
     try:
-        text = Path(args.series).read_text(encoding="utf-8")
-        series_list = parse_series_csv(text, unit=args.unit, interval=args.interval_minutes,
-                                       tolerance=settings.sampling_tolerance)
+        options = UploadOptions(unit=args.unit, interval_minutes=args.interval_minutes)
+        upload = Upload(CSV_FORMAT.media_types[0], Path(args.series).read_bytes(), options)
+        series_list = read_series(upload, tolerance=settings.sampling_tolerance)
         cfg_data: Any = {} if args.config is None else json.loads(Path(args.config).read_text(encoding="utf-8"))
-        config = parse_config_json(cfg_data, "config")
-        out = []
-        for s in series_list:
-            check_pair(s, config)
-            res = run_job(s, config)
-            out.append({"subject_id": s.get("subject_id"), **res})
+        specs = pair_with_config(series_list, parse_config_json(cfg_data, prefix="config"))
+        out = [{"subject_id": s.series.get("subject_id"), **run_job(s.series, s.config)} for s in specs]
     except ProblemError as e:
         json.dump({"status": e.status, "title": e.title, "detail": e.detail, "errors": e.errors}, sys.stderr, indent=2)
         sys.stderr.write("\n")
@@ -69,7 +64,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     import aqf
 
-    from .series import parse_time
+    from .domain.ingest import parse_time
 
     start = parse_time(args.start)
     model = aqf.Drcm4(tau=args.interval_minutes, period=1440.0, R=0.125**2, u_star=args.u_star)

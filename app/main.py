@@ -9,12 +9,13 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.concurrency import run_in_threadpool
 
+from .api import router
 from .api.body_limit import BodySizeLimitMiddleware
 from .api.deps import StoreDep
-from .api.routes import router
+from .api.problem_handlers import install_problem_handlers
 from .executor import make_executor
 from .executor.base import Executor
-from .problems import ProblemError, field_error, install_problem_handlers
+from .problems import ProblemError, field_error
 from .settings import Settings, get_settings
 from .store import make_store
 from .store.base import JobStore

@@ -1,31 +1,25 @@
-"""RFC 9457 problem details: the one error format of the service.
+"""RFC 9457 problem details: the one error format of the service (plain Python, no web framework).
 
 Every 4xx/5xx answer is ``application/problem+json`` with ``type``, ``title``, ``status``,
-``detail``, ``instance`` and an ``errors`` list of ``{"field", "reason"}``.
+``detail``, ``instance`` and an ``errors`` list of ``{"field", "reason"}``. The domain
+raises :class:`ProblemError`; :mod:`app.api.problem_handlers` renders it.
 """
 
 from __future__ import annotations
 
-import logging
 from http import HTTPStatus
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from starlette.exceptions import HTTPException as StarletteHTTPException
-
-log = logging.getLogger("app")
-
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 TYPE_BASE = "https://aqf-thermometry.example/problems/"
+UNOBSERVABLE_TYPE = TYPE_BASE + "unobservable"
 
 
 def field_error(field: str, reason: str) -> dict[str, str]:
     return {"field": field, "reason": reason}
 
 
-def _title(status: int) -> str:
+def status_title(status: int) -> str:
     try:
         return HTTPStatus(status).phrase
     except ValueError:  # pragma: no cover
@@ -50,7 +44,7 @@ class ProblemError(Exception):
         self.detail = detail
         self.errors = errors or []
         self.type = type_ or _default_type(status)
-        self.title = title or _title(status)
+        self.title = title or status_title(status)
         self.headers = headers
 
 
@@ -75,6 +69,12 @@ def invalid(errors: list[dict[str, str]], detail: str | None = None, status: int
     return ProblemError(status, detail, errors=errors)
 
 
+def unobservable(errors: list[dict[str, str]]) -> ProblemError:
+    """A 422 of type ``.../unobservable``: the configuration makes the model not observable."""
+    detail = "unobservable configuration: " + "; ".join(f"{e['field']}: {e['reason']}" for e in errors)
+    return ProblemError(422, detail, errors=errors, type_=UNOBSERVABLE_TYPE)
+
+
 def not_found(kind: str, id_: str) -> ProblemError:
     return ProblemError(404, f"{kind} {id_!r} does not exist", errors=[field_error("id", f"unknown {kind} id")])
 
@@ -90,19 +90,12 @@ def problem_document(
 ) -> dict[str, Any]:
     return {
         "type": type_ or _default_type(status),
-        "title": title or _title(status),
+        "title": title or status_title(status),
         "status": status,
         "detail": detail,
         "instance": instance,
         "errors": errors or [],
     }
-
-
-def problem_response(request: Request | None, status: int, detail: str, **kw: Any) -> JSONResponse:
-    headers = kw.pop("headers", None)
-    instance = str(request.url.path) if request is not None else None
-    doc = problem_document(status, detail, instance=instance, **kw)
-    return JSONResponse(doc, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 
 def loc_to_field(loc: tuple[Any, ...] | list[Any]) -> str:
@@ -142,33 +135,8 @@ def pydantic_errors(errs: list[dict[str, Any]], prefix: str = "") -> list[dict[s
     return uniq
 
 
-def install_problem_handlers(app: FastAPI) -> None:
-    @app.exception_handler(ProblemError)
-    async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
-        return problem_response(
-            request, exc.status, exc.detail, errors=exc.errors, type_=exc.type, title=exc.title, headers=exc.headers
-        )
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = pydantic_errors(list(exc.errors()))
-        raise_ = invalid(errors)
-        return problem_response(request, 422, raise_.detail, errors=errors)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        status = exc.status_code
-        detail = exc.detail if isinstance(exc.detail, str) else _title(status)
-        errors: list[dict[str, str]] = []
-        if status == 404:
-            errors = [field_error("path", f"no resource at {request.url.path}")]
-        elif status == 413:
-            errors = [field_error("body", "larger than the configured limit")]
-        elif status == 405:
-            errors = [field_error("method", f"{request.method} is not allowed on {request.url.path}")]
-        return problem_response(request, status, detail, errors=errors, headers=getattr(exc, "headers", None))
-
-    @app.exception_handler(Exception)
-    async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return problem_response(request, 500, "internal server error", type_="about:blank")
+def unsupported_media_type(media_type: str, allowed: str) -> ProblemError:
+    """A 415: the body's media type is not one the route reads."""
+    shown = media_type or "(none)"
+    return ProblemError(415, f"unsupported content type {shown!r}; send {allowed}",
+                        errors=[field_error("content-type", f"{media_type or 'missing'}: not one of {allowed}")])

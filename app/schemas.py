@@ -7,9 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, PositiveFloat
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
-JOB_STATUSES: tuple[str, ...] = ("queued", "running", "succeeded", "failed", "canceled")
-TERMINAL_STATUSES: tuple[str, ...] = ("succeeded", "failed", "canceled")
+from .store.base import JobStatus
 
 # A measurement: a JSON number (never a string), finite; null marks a missing sample.
 Measurement = Annotated[float | None, Field(strict=True, allow_inf_nan=False)]

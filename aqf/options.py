@@ -56,9 +56,10 @@ def check_bounds(model: ParametrisedModel, bounds) -> np.ndarray:
     for i, name in enumerate(model.param_names):
         lo, hi = b[i]
         if not lo > 0:
-            raise ParameterDomainError(f"bounds: the lower bound of {name} must be > 0, got {lo!r}", field="bounds")
+            model.check_domain(b[:, 0], "bounds")  # the model says why, where it knows
+            raise ParameterDomainError(f"bounds: the lower bound of {name} must be > 0, got {lo:g}", field="bounds")
         if not lo < hi:
-            raise ParameterDomainError(f"bounds: {name} needs low < high, got ({lo!r}, {hi!r})", field="bounds")
+            raise ParameterDomainError(f"bounds: {name} needs low < high, got ({lo:g}, {hi:g})", field="bounds")
     return b
 
 
@@ -106,6 +107,9 @@ def check_fit_options(
     theta0 = check_theta(theta0, len(model.param_names), "theta0")
     model.check_domain(theta0, "theta0")
     b = check_bounds(model, bounds)
-    if np.any(theta0 < b[:, 0]) or np.any(theta0 > b[:, 1]):
-        raise ParameterDomainError(f"theta0 = {theta0.tolist()} lies outside the bounds {b.tolist()}", field="theta0")
+    for name, value, (lo, hi) in zip(model.param_names, theta0, b):
+        if not lo <= value <= hi:
+            which = "the bounds" if bounds is not None else "the model's default bounds (give bounds or another theta0)"
+            raise ParameterDomainError(f"theta0: {name} = {value:g} lies outside [{lo:g}, {hi:g}], {which}",
+                                       field="theta0")
     return FitOptions(theta0, b, method, optimizer, search, burn_in, max_evaluations)

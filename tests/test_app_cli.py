@@ -8,9 +8,9 @@ import sys
 
 from app_helpers import REPO, csv_text, simulated
 
-from app.configs import parse_config_json
-from app.jobs import run_job
-from app.series import parse_series_csv
+from app.domain.configs import parse_config_json
+from app.domain.ingest import parse_series_csv
+from app.domain.jobs import run_job
 
 
 def test_fit_prints_the_job_result(tmp_path):

@@ -1,4 +1,4 @@
-"""``app.jobs.run_job`` (what the workers and ``aqf fit`` run) == aqf.identify / aqf.estimate."""
+"""``app.domain.jobs.run_job`` (what the workers and ``aqf fit`` run) == aqf.identify / aqf.estimate."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 from app_helpers import series_json, simulated
 
 import aqf
-from app.configs import parse_config_json
-from app.jobs import run_job
-from app.series import parse_series_json
+from app.domain.configs import parse_config_json
+from app.domain.ingest import parse_series_json
+from app.domain.jobs import run_job
 
 START = datetime(2024, 3, 1, 0, 0, tzinfo=timezone(timedelta(hours=2)))
 EXPLICIT = {"prior": "explicit", "x0bar": [0.5, -0.5, 0.0, 36.0],
@@ -32,7 +32,7 @@ EXPLICIT = {"prior": "explicit", "x0bar": [0.5, -0.5, 0.0, 36.0],
 def test_run_job_equals_aqf(cfg, model_kw, fit_kw):
     values: list = simulated(seed=41, n=400)
     values[50:53] = [None, None, None]
-    series = parse_series_json(series_json(values, start=START), 0.1)
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
     config = parse_config_json({"identification_window": "first 24 h", **cfg})
     res = run_job(series, config)
     json.dumps(res, allow_nan=False)

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.problems import ProblemError
-from app.series import grid_from_samples, parse_series_csv, to_celsius
+from app.domain.ingest import grid_from_samples, parse_series_csv, to_celsius
 
 T0 = datetime(2024, 3, 1, tzinfo=timezone.utc)
 

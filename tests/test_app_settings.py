@@ -22,11 +22,11 @@ def test_defaults(monkeypatch):
 
 def test_environment(monkeypatch):
     monkeypatch.setenv("AQF_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-    monkeypatch.setenv("AQF_EXECUTOR", "celery")
+    monkeypatch.setenv("AQF_EXECUTOR", "local")
     monkeypatch.setenv("AQF_WORKERS", "3")
     monkeypatch.setenv("AQF_MAX_BODY_BYTES", "1000")
     s = Settings()
-    assert s.database_url.startswith("postgresql+psycopg://") and s.executor == "celery" and s.workers == 3
+    assert s.database_url.startswith("postgresql+psycopg://") and s.executor == "local" and s.workers == 3
     assert s.max_body_bytes == 1000
     monkeypatch.setenv("AQF_EXECUTOR", "threads")
     with pytest.raises(ValidationError):

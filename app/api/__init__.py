@@ -1,1 +1,9 @@
-"""HTTP layer: thin routes over the store and the executor."""
+"""The HTTP layer: one routes module per resource; routes parse, delegate to :mod:`app.domain`, shape the answer."""
+
+from fastapi import APIRouter
+
+from . import batches, jobs, model_configs, series
+
+router = APIRouter()
+for _module in (series, model_configs, jobs, batches):
+    router.include_router(_module.router)

@@ -6,8 +6,7 @@ __all__ = ["Executor", "make_executor"]
 
 
 def make_executor(settings, store) -> Executor:
-    if settings.executor == "local":
-        from .local import LocalExecutor
+    """The executor ``settings.executor`` names, over ``store``."""
+    from .local import LocalExecutor
 
-        return LocalExecutor(store, workers=settings.workers, timeout=settings.job_timeout_seconds)
-    raise NotImplementedError(f"AQF_EXECUTOR={settings.executor!r} is not available yet (only 'local')")
+    return LocalExecutor(store, workers=settings.workers, timeout=settings.job_timeout_seconds)

@@ -63,14 +63,14 @@ class _Worker:
 
 class LocalExecutor(Executor):
     def __init__(self, store: JobStore, workers: int = 1, timeout: float = 600.0,
-                 job_function: str = "app.jobs:run_job", start_method: str = "forkserver"):
+                 job_function: str = "app.domain.jobs:run_job", start_method: str = "forkserver"):
         self.store = store
         self.n_workers = max(1, int(workers))
         self.timeout = float(timeout)
         self.job_function = job_function
         self.ctx = mp.get_context(start_method)
         if start_method == "forkserver":
-            self.ctx.set_forkserver_preload(["app.executor.worker", "app.jobs", "app.executor.preload"])
+            self.ctx.set_forkserver_preload(["app.executor.worker", "app.domain.jobs", "app.executor.preload"])
         self._pending: collections.deque[str] = collections.deque()
         self._queued: set[str] = set()
         self._cancels: set[str] = set()

@@ -13,7 +13,7 @@ def _exercise() -> None:
     try:
         import aqf
 
-        from ..jobs import run_job
+        from ..domain.jobs import run_job
 
         model = aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2, u_star=36.0)
         z = aqf.simulate(model, theta=(0.01, 0.3), n=72, seed=0)

@@ -13,19 +13,18 @@ def import_string(path: str) -> Callable[..., Any]:
 
 
 def warmup() -> None:
+    """Compile (or load) the library's kernels before the first job."""
     try:
         import aqf
 
-        fn = getattr(aqf, "warmup", None)
-        if callable(fn):
-            fn()
+        aqf.warmup()
     except Exception:  # a failing warm-up must not kill the worker; the job reports the real error
         pass
 
 
 def worker_main(conn: Any, job_function: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
-    from app.jobs import problem_from_exception
+    from app.domain.results import failure_document
 
     fn = import_string(job_function)
     warmup()
@@ -40,7 +39,7 @@ def worker_main(conn: Any, job_function: str) -> None:
         try:
             out = ("ok", job_id, fn(series, config))
         except Exception as e:  # noqa: BLE001 - every failure becomes a problem document
-            out = ("error", job_id, problem_from_exception(e))
+            out = ("error", job_id, failure_document(e))
         try:
             conn.send(out)
         except (BrokenPipeError, OSError):

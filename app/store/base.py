@@ -3,7 +3,19 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import Any, Literal, get_args
+
+#: The life of a job: queued -> running -> succeeded | failed; queued or running -> canceled.
+JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
+JOB_STATUSES: tuple[str, ...] = get_args(JobStatus)
+CANCELABLE_STATUSES: tuple[str, ...] = ("queued", "running")
+#: How a run ends (what :meth:`JobStore.finish_job` writes).
+RUN_OUTCOMES: tuple[str, ...] = ("succeeded", "failed")
+FINISHED_STATUSES: tuple[str, ...] = RUN_OUTCOMES + ("canceled",)
+
+
+class InvalidCursor(ValueError):
+    """A page cursor that no page of :meth:`JobStore.list_jobs` handed out."""
 
 
 class JobStore(ABC):
@@ -50,7 +62,11 @@ class JobStore(ABC):
 
     @abstractmethod
     def list_jobs(self, *, status: str | None = None, batch_id: str | None = None, limit: int = 50,
-                  cursor: str | None = None) -> tuple[list[dict[str, Any]], str | None]: ...
+                  cursor: str | None = None) -> tuple[list[dict[str, Any]], str | None]:
+        """One page of jobs, oldest first, and the cursor of the next page (None on the last).
+
+        Raises :class:`InvalidCursor` for a cursor that is not the ``next_cursor`` of a page.
+        """
 
     @abstractmethod
     def claim_job(self, job_id: str) -> bool:
@@ -78,4 +94,4 @@ class JobStore(ABC):
     # batches
     @abstractmethod
     def get_batch(self, batch_id: str) -> dict[str, Any] | None:
-        """The batch record with ``counts`` per status and ``total``."""
+        """The batch record with ``counts`` per status (every one of :data:`JOB_STATUSES`) and ``total``."""

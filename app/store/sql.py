@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import secrets
 import threading
 import time
@@ -38,7 +37,7 @@ from sqlalchemy import (
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Engine, make_url
 
-from .base import JobStore
+from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, InvalidCursor, JobStore
 
 JsonType = JSON().with_variant(JSONB(), "postgresql")
 
@@ -119,14 +118,14 @@ def _encode_cursor(created_at: datetime, id_: str) -> str:
     return base64.urlsafe_b64encode(raw).decode().rstrip("=")
 
 
-def decode_cursor(cursor: str) -> tuple[datetime, str]:
-    """Raises ValueError on a malformed cursor."""
+def _decode_cursor(cursor: str) -> tuple[datetime, str]:
+    """Raises InvalidCursor on a malformed cursor."""
     try:
         raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
         t, i = json.loads(raw)
         return _aware(datetime.fromisoformat(t)), str(i)  # type: ignore[return-value]
     except Exception as e:
-        raise ValueError("malformed cursor") from e
+        raise InvalidCursor("malformed cursor") from e
 
 
 class SqlStore(JobStore):
@@ -253,7 +252,7 @@ class SqlStore(JobStore):
         if batch_id is not None:
             q = q.where(jobs_t.c.batch_id == batch_id)
         if cursor is not None:
-            ct, cid = decode_cursor(cursor)
+            ct, cid = _decode_cursor(cursor)
             q = q.where(or_(jobs_t.c.created_at > ct, and_(jobs_t.c.created_at == ct, jobs_t.c.id > cid)))
         q = q.order_by(jobs_t.c.created_at, jobs_t.c.id).limit(limit + 1)
         with self.engine.connect() as c:
@@ -272,7 +271,7 @@ class SqlStore(JobStore):
 
     def finish_job(self, job_id: str, status: str, *, result: dict[str, Any] | None = None,
                    error: dict[str, Any] | None = None) -> bool:
-        if status not in ("succeeded", "failed"):
+        if status not in RUN_OUTCOMES:
             raise ValueError(status)
         now = utcnow()
         with self.engine.begin() as c:
@@ -287,7 +286,7 @@ class SqlStore(JobStore):
     def cancel_job(self, job_id: str) -> str | None:
         with self.engine.begin() as c:
             row = c.execute(select(jobs_t.c.status).where(jobs_t.c.id == job_id)).first()
-            if row is None or row[0] not in ("queued", "running"):
+            if row is None or row[0] not in CANCELABLE_STATUSES:
                 return None
             r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == row[0])
                           .values(status="canceled", finished_at=utcnow()))
@@ -314,7 +313,7 @@ class SqlStore(JobStore):
                                     .group_by(jobs_t.c.status)).all())
         out = dict(b._mapping)
         out["created_at"] = _aware(out["created_at"])
-        out["counts"] = {s: int(counts.get(s, 0)) for s in ("queued", "running", "succeeded", "failed", "canceled")}
+        out["counts"] = {s: int(counts.get(s, 0)) for s in JOB_STATUSES}
         return out
 
 
@@ -325,10 +324,3 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.execute("PRAGMA foreign_keys=ON")
     cur.execute("PRAGMA busy_timeout=30000")
     cur.close()
-
-
-def sqlite_path(database_url: str) -> str | None:
-    url = make_url(database_url)
-    if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
-        return None
-    return os.path.abspath(url.database)

@@ -1,6 +1,9 @@
-"""Turning uploads (JSON values, JSON samples, CSV) into validated regular series in Cel.
+"""Ingest: uploads (JSON values, JSON samples, CSV) -> validated regular series in Cel.
 
-The normalized payload (what the store keeps and the worker receives) is plain data::
+:func:`read_series` is the one entry point: it picks the reader of the upload's media type
+from :data:`FORMATS` (a new input format is one more entry there, no route changes) and
+returns the normalized payloads, one per subject. The normalized payload (what the store
+keeps and the worker receives) is plain data::
 
     {"subject_id", "unit", "start" (RFC 3339, original offset kept), "interval_minutes",
      "values" (Cel, None = missing), "n_samples", "n_observed", "missing_samples", "gaps",
@@ -11,14 +14,16 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
+from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, Callable
 
-from pydantic import ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
-from .problems import ProblemError, field_error, invalid, pydantic_errors
-from .schemas import SeriesCreate
+from ..problems import field_error, invalid, pydantic_errors, unsupported_media_type
+from ..schemas import SeriesCreate
 
 PHYSIOLOGICAL_RANGE_CEL = (25.0, 45.0)
 MAX_GRID = 2_000_000  # samples; guards against absurd gaps expanding into a huge grid
@@ -160,7 +165,7 @@ def _infer_grid(offsets: list[float], tolerance: float) -> tuple[float, float, l
     """
     steps = [b - a for a, b in zip(offsets, offsets[1:])]
     median = sorted(steps)[len(steps) // 2]
-    used = []  # first estimate: the differences that are 1-3 times the median (long gaps come later)
+    used = []  # first estimate: the differences that are 1-3 times the median (long gaps are placed below)
     for d in steps:
         m = round(d / median)
         if 1 <= m <= 3 and abs(d - m * median) <= tolerance * median:
@@ -208,7 +213,8 @@ def _infer_grid(offsets: list[float], tolerance: float) -> tuple[float, float, l
     return round(interval * 60000.0) / 60000.0, origin, slots
 
 
-def normalize_json(body: SeriesCreate, tolerance: float, prefix: str = "") -> dict[str, Any]:
+def normalize_json(body: SeriesCreate, *, tolerance: float, prefix: str = "") -> dict[str, Any]:
+    """One validated JSON series (``values`` on a grid, or timestamped ``samples``) -> its payload."""
     p = prefix + "." if prefix else ""
     if (body.values is None) == (body.samples is None):
         raise invalid([field_error(f"{p}values", "give exactly one of 'values' (with start and interval_minutes) "
@@ -244,12 +250,13 @@ def normalize_json(body: SeriesCreate, tolerance: float, prefix: str = "") -> di
     )
 
 
-def parse_series_json(data: Any, tolerance: float, prefix: str = "") -> dict[str, Any]:
+def parse_series_json(data: Any, *, tolerance: float, prefix: str = "") -> dict[str, Any]:
+    """Decoded JSON data of one series -> its payload (422 naming the field on bad input)."""
     try:
         body = SeriesCreate.model_validate(data)
     except ValidationError as e:
         raise invalid(pydantic_errors(e.errors(), prefix)) from None
-    return normalize_json(body, tolerance, prefix)
+    return normalize_json(body, tolerance=tolerance, prefix=prefix)
 
 
 def parse_series_csv(
@@ -339,6 +346,83 @@ def parse_series_csv(
     return out
 
 
-def ensure_not_empty(series: dict[str, Any]) -> None:
-    if series.get("n_observed", 0) == 0:  # pragma: no cover - checked at parse time
-        raise ProblemError(422, "empty series", errors=[field_error("values", "no observed value")])
+# ----------------------------------------------------------------------------- uploads
+class UploadOptions(BaseModel):
+    """How to read an uploaded file (query parameters, multipart fields and CLI flags alike)."""
+
+    unit: str | None = Field(default=None, description="unit of a CSV upload: Cel or [degF]")
+    interval_minutes: float | None = Field(
+        default=None, gt=0, description="CSV: the sampling interval (inferred from the timestamps when absent)")
+
+
+@dataclass(frozen=True)
+class Upload:
+    """A body as received: its media type (lower case, no parameters), its bytes, the reading options."""
+
+    media_type: str
+    content: bytes
+    options: UploadOptions
+
+
+def decode_json(content: bytes) -> Any:
+    """The JSON document of a body; 400 naming ``body`` when it is not JSON."""
+    try:
+        return json.loads(content)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise invalid([field_error("body", f"malformed JSON: {e}")], status=400) from None
+
+
+def decode_csv_text(content: bytes) -> str:
+    """The text of a CSV body; 400 when it is not UTF-8."""
+    try:
+        return content.decode("utf-8")
+    except UnicodeDecodeError:
+        raise invalid([field_error("csv", "malformed CSV: not UTF-8 text")], status=400) from None
+
+
+def _read_json(upload: Upload, tolerance: float) -> list[dict[str, Any]]:
+    return [parse_series_json(decode_json(upload.content), tolerance=tolerance)]
+
+
+def _read_csv(upload: Upload, tolerance: float) -> list[dict[str, Any]]:
+    return parse_series_csv(decode_csv_text(upload.content), unit=upload.options.unit,
+                            interval=upload.options.interval_minutes, tolerance=tolerance)
+
+
+@dataclass(frozen=True)
+class SeriesFormat:
+    """One input format: the media types it is sent as (the first is documented) and its reader."""
+
+    media_types: tuple[str, ...]
+    read: Callable[[Upload, float], list[dict[str, Any]]]
+    schema: dict[str, Any]
+    """The OpenAPI schema of the body."""
+
+
+JSON_FORMAT = SeriesFormat(("application/json",), _read_json, {"$ref": "#/components/schemas/SeriesCreate"})
+CSV_FORMAT = SeriesFormat(("text/csv", "application/csv", "text/plain"), _read_csv, {"type": "string", "description": (
+    "columns time (RFC 3339), temperature, optional subject_id and unit; one series per subject")})
+#: Every input format, in the order the API documents them.
+FORMATS: tuple[SeriesFormat, ...] = (JSON_FORMAT, CSV_FORMAT)
+
+
+def format_of(media_type: str) -> SeriesFormat | None:
+    """The format of a media type; any other ``+json`` type is read as the JSON series document."""
+    for fmt in FORMATS:
+        if media_type in fmt.media_types:
+            return fmt
+    return JSON_FORMAT if media_type.endswith("+json") else None
+
+
+def accepted_media_types(*more: str) -> str:
+    """``"application/json or text/csv"``: the documented media types (and ``more``), for a 415."""
+    names = [f.media_types[0] for f in FORMATS] + list(more)
+    return ", ".join(names[:-1]) + " or " + names[-1]
+
+
+def read_series(upload: Upload, *, tolerance: float) -> list[dict[str, Any]]:
+    """The normalized payloads of an upload, one per subject; 415 for an unknown media type."""
+    fmt = format_of(upload.media_type)
+    if fmt is None:
+        raise unsupported_media_type(upload.media_type, accepted_media_types())
+    return fmt.read(upload, tolerance)

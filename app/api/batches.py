@@ -1,0 +1,90 @@
+"""``/v1/batches``: many jobs at once (JSON job specs, or a multi-subject upload with one config); progress."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from pydantic import ValidationError
+
+from ..domain.ingest import CSV_FORMAT, JSON_FORMAT, Upload, UploadOptions, format_of
+from ..domain.specs import get_or_404, resolve_batch, submit_jobs
+from ..problems import field_error, invalid, pydantic_errors
+from ..schemas import BatchCreated, BatchPublic
+from ..store.base import FINISHED_STATUSES
+from .common import IdPath, media_type, problem_responses, upload_bodies
+from .deps import ExecutorDep, SettingsDep, StoreDep
+
+router = APIRouter(prefix="/v1", tags=["batches"])
+
+_MULTIPART = {"schema": {"type": "object", "required": ["file"], "properties": {
+    "file": {"type": "string", "format": "binary", "description": "the multi-subject CSV"},
+    "config_id": {"type": "string"}, "unit": {"type": "string", "enum": ["Cel", "[degF]"]},
+    "interval_minutes": {"type": "number"}}}}
+_JOB_SPECS = {"schema": {"anyOf": [{"$ref": "#/components/schemas/BatchCreate"},
+                                   {"type": "array", "items": {"$ref": "#/components/schemas/JobCreate"}}]}}
+
+
+@dataclass(frozen=True)
+class BatchUpload:
+    upload: Upload
+    config_id: str | None
+
+
+def _form_str(form: Any, key: str) -> str | None:
+    v = form.get(key)
+    return v.strip() or None if isinstance(v, str) else None
+
+
+async def read_batch_upload(
+    request: Request, options: Annotated[UploadOptions, Query()],
+    config_id: Annotated[str | None, Query(description="config of every job of a CSV batch")] = None,
+) -> BatchUpload:
+    """The body of a batch; a multipart form becomes its file part, its fields filling in the query's gaps."""
+    mt = media_type(request)
+    if mt != "multipart/form-data":
+        return BatchUpload(Upload(mt, await request.body(), options), config_id)
+    form = await request.form()
+    file = form.get("file")
+    if file is None or isinstance(file, str):
+        raise invalid([field_error("file", "a multipart batch needs the CSV as the 'file' field")])
+    fields = {k: v for k in UploadOptions.model_fields if (v := _form_str(form, k)) is not None}
+    try:
+        merged = UploadOptions.model_validate({**fields, **options.model_dump(exclude_none=True)})
+    except ValidationError as e:
+        raise invalid(pydantic_errors(e.errors())) from None
+    part_type = (file.content_type or "").split(";")[0].strip().lower()
+    if format_of(part_type) in (None, JSON_FORMAT):  # a file part is a series file: CSV unless it names a format
+        part_type = CSV_FORMAT.media_types[0]
+    return BatchUpload(Upload(part_type, await file.read(), merged), config_id or _form_str(form, "config_id"))
+
+
+@router.post("/batches", status_code=202, response_model=BatchCreated,
+             summary="Submit many jobs: a JSON list of job specs, or a multi-subject CSV with a config id",
+             responses=problem_responses(400, 404, 413, 422),
+             openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
+                 **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
+async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)], response: Response,
+                       store: StoreDep, executor: ExecutorDep, settings: SettingsDep) -> BatchCreated:
+    specs = await run_in_threadpool(resolve_batch, body.upload, config_id=body.config_id, store=store,
+                                    tolerance=settings.sampling_tolerance)
+    batch_id, jobs = await run_in_threadpool(submit_jobs, specs, store=store, executor=executor, batch=True)
+    response.headers["Location"] = f"/v1/batches/{batch_id}"
+    return BatchCreated(id=batch_id, job_ids=[j["id"] for j in jobs],  # type: ignore[arg-type]
+                        series_ids=[j["series_id"] for j in jobs], links=_batch_links(batch_id))  # type: ignore[arg-type]
+
+
+def _batch_links(batch_id: str) -> dict[str, str]:
+    return {"self": f"/v1/batches/{batch_id}", "jobs": f"/v1/jobs?batch={batch_id}"}
+
+
+@router.get("/batches/{batch_id}", response_model=BatchPublic, responses=problem_responses(404))
+def get_batch(batch_id: IdPath, store: StoreDep) -> BatchPublic:
+    b = get_or_404(store.get_batch, batch_id, "batch")
+    total = int(b["total"])
+    finished = sum(b["counts"][s] for s in FINISHED_STATUSES)
+    return BatchPublic(id=b["id"], created_at=b["created_at"], total=total, counts=b["counts"],
+                       progress=finished / total if total else 1.0, done=finished == total,
+                       links=_batch_links(batch_id))

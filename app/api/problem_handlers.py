@@ -1,0 +1,54 @@
+"""The FastAPI side of the problem details: every error leaves the app as ``application/problem+json``."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ..problems import PROBLEM_MEDIA_TYPE, ProblemError, field_error, invalid, problem_document, pydantic_errors, status_title
+
+log = logging.getLogger("app")
+
+
+def problem_response(request: Request | None, status: int, detail: str, **kw: Any) -> JSONResponse:
+    headers = kw.pop("headers", None)
+    instance = str(request.url.path) if request is not None else None
+    doc = problem_document(status, detail, instance=instance, **kw)
+    return JSONResponse(doc, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ProblemError)
+    async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
+        return problem_response(
+            request, exc.status, exc.detail, errors=exc.errors, type_=exc.type, title=exc.title, headers=exc.headers
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = pydantic_errors(list(exc.errors()))
+        raise_ = invalid(errors)
+        return problem_response(request, 422, raise_.detail, errors=errors)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        status = exc.status_code
+        detail = exc.detail if isinstance(exc.detail, str) else status_title(status)
+        errors: list[dict[str, str]] = []
+        if status == 404:
+            errors = [field_error("path", f"no resource at {request.url.path}")]
+        elif status == 413:
+            errors = [field_error("body", "larger than the configured limit")]
+        elif status == 405:
+            errors = [field_error("method", f"{request.method} is not allowed on {request.url.path}")]
+        return problem_response(request, status, detail, errors=errors, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return problem_response(request, 500, "internal server error", type_="about:blank")

@@ -1,0 +1,34 @@
+"""``/v1/series``: upload a series (any input format of :mod:`app.domain.ingest`), read it back."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+
+from ..domain.ingest import Upload, UploadOptions, read_series
+from ..domain.specs import get_or_404
+from ..schemas import SeriesCreated, SeriesPublic
+from .common import IdPath, media_type, problem_responses, series_created, series_public, upload_bodies
+from .deps import SettingsDep, StoreDep
+
+router = APIRouter(prefix="/v1", tags=["series"])
+
+
+@router.post("/series", status_code=201, response_model=SeriesCreated,
+             summary="Upload one series (JSON) or one or several (CSV)", responses=problem_responses(400, 413, 422),
+             openapi_extra={"requestBody": {"required": True, "content": upload_bodies()}})
+async def create_series(request: Request, response: Response, store: StoreDep, settings: SettingsDep,
+                        options: Annotated[UploadOptions, Query()]) -> SeriesCreated:
+    upload = Upload(media_type(request), await request.body(), options)
+    payloads = await run_in_threadpool(read_series, upload, tolerance=settings.sampling_tolerance)
+    records = await run_in_threadpool(store.create_series, payloads)
+    if len(records) == 1:
+        response.headers["Location"] = f"/v1/series/{records[0]['id']}"
+    return series_created(records)
+
+
+@router.get("/series/{series_id}", response_model=SeriesPublic, responses=problem_responses(404))
+def get_series(series_id: IdPath, store: StoreDep) -> SeriesPublic:
+    return series_public(get_or_404(store.get_series, series_id, "series"))

@@ -1,0 +1,40 @@
+"""The one job function: run by the executor's workers and by ``aqf fit``.
+
+``run_job(series, config) -> result`` takes plain data (the normalized series of
+:mod:`app.domain.ingest` and config of :mod:`app.domain.configs`) and returns the plain
+result document of :mod:`app.domain.results`.
+"""
+
+from __future__ import annotations
+
+from datetime import timedelta
+from typing import Any
+
+import numpy as np
+
+import aqf
+
+from .configs import fit_options, model_arguments, window_samples
+from .ingest import format_time, parse_time
+from .results import result_document
+
+
+def series_array(series: dict[str, Any]) -> np.ndarray:
+    """The values of a normalized series as floats, NaN where a sample is missing."""
+    return np.array([np.nan if v is None else float(v) for v in series["values"]], dtype=float)
+
+
+def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
+    """Identify theta on the identification window, then estimate the states on the whole series."""
+    interval = float(series["interval_minutes"])
+    start = parse_time(series["start"])
+    z = series_array(series)
+    n_id = window_samples(config, interval, len(z))
+    arguments = model_arguments(config, interval=interval)
+    options = fit_options(config)
+    model = aqf.Drcm4(**arguments)
+    fit = aqf.identify(model, z[:n_id], **options)
+    est = aqf.estimate(model, fit.theta, z, start=start)
+    times = [format_time(start + timedelta(minutes=interval * k)) for k in range(len(z))]
+    return result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
+                           times=times, identification_samples=n_id)

@@ -1,0 +1,113 @@
+"""The result document of a job, and the problem document of a failed one.
+
+Both are plain JSON-ready data (no NaN: a missing number is ``None``) and carry no
+measurement values in their messages.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import aqf
+
+from ..problems import TYPE_BASE, UNOBSERVABLE_TYPE, field_error, problem_document
+
+
+def _num(x: Any) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _nums(a: Any) -> list[float | None]:
+    return [_num(v) for v in a]
+
+
+def _pair(values: Any) -> dict[str, float | None]:
+    return {"lambda": _num(values[0]), "sigma": _num(values[1])}
+
+
+def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_arguments: dict[str, Any],
+                    fit_options: dict[str, Any], config: dict[str, Any], times: list[str],
+                    identification_samples: int) -> dict[str, Any]:
+    """What ``GET /v1/jobs/{id}/result`` shows (``ResultPublic`` without the ids).
+
+    ``times`` are the RFC 3339 times of the samples; ``model_arguments`` and ``fit_options``
+    are what :class:`aqf.Drcm4` and :func:`aqf.identify` were given.
+    """
+    w = estimate.whiteness
+    theta0 = fit_options["theta0"]
+    return {
+        "unit": "Cel",
+        "theta": _pair(fit.theta),
+        "std_errors": _pair(fit.std_errors),
+        "method": str(fit.method),
+        "optimizer": str(fit.optimizer),
+        "objective": _num(fit.objective),
+        "gradient_norm": _num(fit.gradient_norm),
+        "iterations": int(fit.n_iterations),
+        "evaluations": int(fit.n_evaluations),
+        "converged": bool(fit.converged),
+        "message": str(fit.message),
+        "on_bound": {"lambda": bool(fit.on_bound[0]), "sigma": bool(fit.on_bound[1])},
+        "scale_calibrated": bool(fit.scale_calibrated),
+        "identification_samples": int(identification_samples),
+        "n_samples": len(times),
+        "model": {
+            "name": "drcm4",
+            "tau": model_arguments["tau"],
+            "period": model_arguments["period"],
+            "R": model_arguments["R"],
+            "prior": model_arguments["prior"],
+            "theta0": {"lambda": theta0[0], "sigma": theta0[1]},
+            "bounds": config.get("bounds"),
+            "identification_window": config.get("identification_window"),
+        },
+        "daily_mean": {
+            "value": _num(estimate.daily_mean_final),
+            "std": _num(estimate.daily_mean_final_std),
+            "track": {"times": times, "values": _nums(estimate.daily_mean), "std": _nums(estimate.daily_mean_std)},
+        },
+        "circadian": {
+            "times": times,
+            "curve": _nums(estimate.curve),
+            "predicted_curve": _nums(estimate.predicted_curve),
+            "component": _nums(estimate.circadian),
+            "amplitude": _num(estimate.amplitude),
+            "acrophase_clock": estimate.acrophase_clock,
+            "acrophase_minutes": _num(estimate.acrophase_minutes),
+        },
+        "diagnostics": {
+            "whiteness": {
+                "statistic": _num(w.statistic),
+                "p_value": _num(w.p_value),
+                "lags": None if w.lags is None else int(w.lags),
+                "mean": _num(w.mean),
+                "variance": _num(w.variance),
+            },
+            "standardized_innovations": _nums(estimate.standardized_innovations),
+        },
+    }
+
+
+#: The problem type of each library error a job can fail with (subclasses before their bases).
+_FAILURE_TYPES: tuple[tuple[type[aqf.AqfError], str], ...] = (
+    (aqf.SeriesTooShortError, TYPE_BASE + "series-too-short"),
+    (aqf.ParameterDomainError, TYPE_BASE + "parameter-domain"),
+    (aqf.UnobservableError, UNOBSERVABLE_TYPE),
+    (aqf.NotPositiveDefiniteError, TYPE_BASE + "not-positive-definite"),
+    (aqf.InputError, TYPE_BASE + "input-error"),
+)
+
+
+def failure_document(exc: BaseException) -> dict[str, Any]:
+    """The problem document stored on a failed job: 422 for a library error, 500 for anything else."""
+    name = type(exc).__name__
+    if isinstance(exc, aqf.AqfError):
+        type_ = next((t for cls, t in _FAILURE_TYPES if isinstance(exc, cls)), TYPE_BASE + "computation-failed")
+        return problem_document(422, str(exc) or name, type_=type_, title=f"Computation failed ({name})",
+                                errors=[field_error(exc.field or "job", str(exc) or name)])
+    return problem_document(500, f"{name}: {exc}"[:2000], type_=TYPE_BASE + "computation-failed",
+                            title="Computation failed", errors=[field_error("job", name)])

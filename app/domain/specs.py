@@ -1,0 +1,122 @@
+"""Job specs: ids or inline payloads -> validated (series, config) pairs -> queued jobs.
+
+The routes and ``aqf fit`` call these functions; they raise :class:`app.problems.ProblemError`
+naming the request's field (``jobs[3].series.values[7]``) and know the store and the
+executor only by their interfaces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from pydantic import TypeAdapter, ValidationError
+
+from ..executor.base import Executor
+from ..problems import field_error, invalid, not_found, pydantic_errors, unsupported_media_type
+from ..schemas import BatchCreate, JobCreate
+from ..store.base import JobStore
+from .configs import check_pair, normalize_config
+from .ingest import JSON_FORMAT, Upload, accepted_media_types, decode_json, format_of, normalize_json
+
+
+@dataclass
+class JobSpec:
+    """A validated job: the normalized series and config, with their ids once stored.
+
+    ``series_id`` / ``config_id`` are None for a payload given inline (stored by :func:`submit_jobs`).
+    """
+
+    series: dict[str, Any]
+    config: dict[str, Any]
+    series_id: str | None = None
+    config_id: str | None = None
+
+
+def get_or_404(getter: Callable[[str], dict[str, Any] | None], record_id: str, kind: str,
+               field: str | None = None) -> dict[str, Any]:
+    """The stored record, or a 404 problem (naming ``field`` of the request when given)."""
+    rec = getter(record_id)
+    if rec is None:
+        e = not_found(kind, record_id)
+        if field is not None:
+            e.errors = [field_error(field, f"unknown {kind} id")]
+        raise e
+    return rec
+
+
+def resolve_job_spec(spec: JobCreate, *, store: JobStore, tolerance: float, prefix: str = "") -> JobSpec:
+    """One job spec (ids or inline payloads) -> a validated pair; 404 for an unknown id."""
+    p = prefix + "." if prefix else ""
+    if (spec.series_id is None) == (spec.series is None):
+        raise invalid([field_error(f"{p}series_id", "give exactly one of 'series_id' or 'series'")])
+    if (spec.config_id is None) == (spec.config is None):
+        raise invalid([field_error(f"{p}config_id", "give exactly one of 'config_id' or 'config'")])
+    if spec.series_id is not None:
+        series = get_or_404(store.get_series, spec.series_id, "series", f"{p}series_id")
+    else:
+        series = normalize_json(spec.series, tolerance=tolerance, prefix=f"{p}series")  # type: ignore[arg-type]
+    if spec.config_id is not None:
+        config = get_or_404(store.get_config, spec.config_id, "model config", f"{p}config_id")["config"]
+    else:
+        config = normalize_config(spec.config, prefix=f"{p}config")  # type: ignore[arg-type]
+    check_pair(series, config, series_field=f"{p}series", config_field=f"{p}config")
+    return JobSpec(series, config, spec.series_id, spec.config_id)
+
+
+_job_list = TypeAdapter(list[JobCreate])
+
+
+def resolve_job_specs(data: Any, *, store: JobStore, tolerance: float) -> list[JobSpec]:
+    """A decoded JSON batch (a list of job specs, or ``{"jobs": [...]}``) -> validated pairs."""
+    try:
+        specs = _job_list.validate_python(data) if isinstance(data, list) else BatchCreate.model_validate(data).jobs
+    except ValidationError as e:
+        raise invalid(pydantic_errors(e.errors(), "jobs" if isinstance(data, list) else "")) from None
+    if not specs:
+        raise invalid([field_error("jobs", "an empty batch: give at least one job")])
+    return [resolve_job_spec(s, store=store, tolerance=tolerance, prefix=f"jobs[{i}]") for i, s in enumerate(specs)]
+
+
+def pair_with_config(series_list: list[dict[str, Any]], config: dict[str, Any], *,
+                     config_id: str | None = None) -> list[JobSpec]:
+    """Every series of a multi-subject upload with one config, each pair checked (field ``series[i](subject S)``)."""
+    specs = []
+    for i, series in enumerate(series_list):
+        subject = series.get("subject_id")
+        check_pair(series, config, series_field=f"series[{i}]" + (f"(subject {subject})" if subject else ""))
+        specs.append(JobSpec(series, config, None, config_id))
+    return specs
+
+
+def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tolerance: float) -> list[JobSpec]:
+    """A batch body -> validated pairs: JSON job specs, or the subjects of an upload with ``config_id``.
+
+    A JSON body is a list of job specs; every other format is a multi-subject upload (the API
+    hands a multipart body over as its file part).
+    """
+    fmt = format_of(upload.media_type)
+    if fmt is None:
+        raise unsupported_media_type(upload.media_type, accepted_media_types("multipart/form-data"))
+    if fmt is JSON_FORMAT:
+        return resolve_job_specs(decode_json(upload.content), store=store, tolerance=tolerance)
+    if not config_id:
+        raise invalid([field_error("config_id", "a CSV batch needs config_id (query parameter or form field)")])
+    config = get_or_404(store.get_config, config_id, "model config", "config_id")["config"]
+    return pair_with_config(fmt.read(upload, tolerance), config, config_id=config_id)
+
+
+def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor,
+                batch: bool) -> tuple[str | None, list[dict[str, Any]]]:
+    """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them."""
+    new_series = [s for s in specs if s.series_id is None]
+    if new_series:
+        for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):
+            s.series_id = rec["id"]
+    for s in specs:
+        if s.config_id is None:
+            s.config_id = store.create_config(s.config)["id"]
+    batch_id, jobs = store.create_jobs([(s.series_id, s.config_id) for s in specs], batch=batch)  # type: ignore[misc]
+    for job in jobs:
+        executor.submit(job["id"])
+    return batch_id, jobs
