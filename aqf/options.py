@@ -56,7 +56,7 @@ def check_bounds(model: ParametrisedModel, bounds) -> np.ndarray:
     for i, name in enumerate(model.param_names):
         lo, hi = b[i]
         if not lo > 0:
-            model.check_domain(b[:, 0], "bounds")  # the model says why, where it knows
+            model.check_domain(b[:, 0], "bounds")  # the model explains its domain where it can
             raise ParameterDomainError(f"bounds: the lower bound of {name} must be > 0, got {lo:g}", field="bounds")
         if not lo < hi:
             raise ParameterDomainError(f"bounds: {name} needs low < high, got ({lo:g}, {hi:g})", field="bounds")
@@ -109,7 +109,7 @@ def check_fit_options(
     b = check_bounds(model, bounds)
     for name, value, (lo, hi) in zip(model.param_names, theta0, b):
         if not lo <= value <= hi:
-            which = "the bounds" if bounds is not None else "the model's default bounds (give bounds or another theta0)"
-            raise ParameterDomainError(f"theta0: {name} = {value:g} lies outside [{lo:g}, {hi:g}], {which}",
-                                       field="theta0")
+            where = f"its bounds [{lo:g}, {hi:g}]" if bounds is not None else \
+                f"the model's default bounds [{lo:g}, {hi:g}]; give bounds or another theta0"
+            raise ParameterDomainError(f"theta0: {name} = {value:g} lies outside {where}", field="theta0")
     return FitOptions(theta0, b, method, optimizer, search, burn_in, max_evaluations)

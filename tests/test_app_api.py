@@ -240,6 +240,8 @@ def test_bad_unknown_model(app_client):
     ({"prior": "explicit"}, "x0bar"),
     ({"prior": "bayesian"}, "prior"),
     ({"method": "mle", "optimizer": "least_squares"}, "optimizer"),
+    ({"noise_std": 1e200}, "noise_std"),  # R overflows to inf: the library's R is named as the request's noise_std
+    ({"prior": "auto", "u_star": 36.0}, "u_star"),
 ])
 def test_bad_theta0_or_bounds_outside_domain(app_client, cfg, field):
     assert_problem(app_client.post("/v1/model-configs", json=cfg), 422, field)
@@ -249,10 +251,33 @@ def test_bad_theta0_or_bounds_outside_domain(app_client, cfg, field):
     ({"bounds": {"lambda": [0.0, 1.0], "sigma": [0.01, 1]}}, "bounds.lambda"),
     ({"tau": 720, "period": 1440}, "period"),
     ({"tau": 1440, "period": 1440}, "tau"),
+    ({"tau": 2000, "period": 1440}, "tau"),  # not degenerate, but aliased: tau must be shorter than the period
 ])
 def test_bad_unobservable_config(app_client, cfg, field):
     doc = assert_problem(app_client.post("/v1/model-configs", json=cfg), 422, field)
     assert "observable" in doc["detail"]
+
+
+def test_library_errors_name_the_inline_config_fields(app_client):
+    body = {"series": series_json(GOOD), "config": {"theta0": {"lambda": 5.0, "sigma": 0.1}}}
+    doc = assert_problem(app_client.post("/v1/jobs", json=body), 422, "config.theta0.lambda")
+    assert "default bounds" in doc["detail"]
+    body = {"series": series_json(GOOD), "config": {"bounds": {"lambda": [1e-5, 1], "sigma": [2.0, 1.0]}}}
+    assert_problem(app_client.post("/v1/jobs", json=body), 422, "config.bounds.sigma")
+
+
+def test_bad_multipart_batch_fields(app_client):
+    cid = app_client.post("/v1/model-configs", json={}).json()["id"]
+    text = csv_text({"A": GOOD})
+    r = app_client.post("/v1/batches", files={"file": ("a.csv", text, "text/csv")},
+                        data={"config_id": cid, "unit": "Cel", "interval_minutes": "-5"})
+    assert_problem(r, 422, "interval_minutes")
+    assert_problem(app_client.post("/v1/batches", files={"other": ("a.csv", text, "text/csv")},
+                                   data={"config_id": cid}), 422, "file")
+    # a file part sent as application/octet-stream (curl -F file=@...) is read as CSV
+    r = app_client.post("/v1/batches", files={"file": ("a.csv", text, "application/octet-stream")},
+                        data={"config_id": cid, "unit": "Cel"})
+    assert r.status_code == 202, r.text
 
 
 def test_bad_unobservable_with_the_series_interval(app_client):

@@ -9,6 +9,7 @@ import pytest
 
 from app_helpers import skip_unless_ci
 
+from app.store.base import InvalidCursor
 from app.store.sql import SqlStore
 
 PG_URL = os.environ.get("AQF_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
@@ -133,6 +134,8 @@ def test_list_jobs_filters_and_cursor(app_store):
     assert [j["id"] for j in app_store.list_jobs(batch_id=batch_id, limit=100)[0]] == [j["id"] for j in jobs]
     app_store.cancel_job(others[0]["id"])
     assert [j["id"] for j in app_store.list_jobs(status="canceled")[0]] == [others[0]["id"]]
+    with pytest.raises(InvalidCursor):
+        app_store.list_jobs(cursor="@@@")
 
 
 def test_plain_postgresql_urls_use_psycopg():

@@ -54,7 +54,7 @@ def parse_window(text: str | None) -> tuple[float, str] | None:
     return n * factor, "minutes"
 
 
-def window_samples(config: dict[str, Any], interval: float, n_total: int) -> int:
+def window_samples(config: dict[str, Any], *, interval: float, n_total: int) -> int:
     """How many leading samples of a series of ``n_total`` the identification uses."""
     w = parse_window(config.get("identification_window"))
     if w is None:
@@ -235,7 +235,7 @@ def check_pair(series: dict[str, Any], config: dict[str, Any], *, series_field: 
     check_tau_shorter_than_period(interval, float(config.get("period") or 1440.0), field=f"{config_field}.period")
     model = check_with_aqf(config, interval=interval, prefix=config_field)
     n_total = int(series["n_samples"])
-    n_id = window_samples(config, interval, n_total)
+    n_id = window_samples(config, interval=interval, n_total=n_total)
     observed = sum(v is not None for v in series["values"][:n_id])
     need = aqf.min_samples(model)
     if observed < need:

@@ -29,7 +29,7 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     interval = float(series["interval_minutes"])
     start = parse_time(series["start"])
     z = series_array(series)
-    n_id = window_samples(config, interval, len(z))
+    n_id = window_samples(config, interval=interval, n_total=len(z))
     arguments = model_arguments(config, interval=interval)
     options = fit_options(config)
     model = aqf.Drcm4(**arguments)
