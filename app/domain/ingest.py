@@ -352,7 +352,8 @@ class UploadOptions(BaseModel):
 
     unit: str | None = Field(default=None, description="unit of a CSV upload: Cel or [degF]")
     interval_minutes: float | None = Field(
-        default=None, gt=0, description="CSV: the sampling interval (inferred from the timestamps when absent)")
+        default=None, gt=0, allow_inf_nan=False,
+        description="CSV: the sampling interval (inferred from the timestamps when absent)")
 
 
 @dataclass(frozen=True)
