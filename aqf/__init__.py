@@ -28,7 +28,7 @@ from .functional import (
 from .identify import FitResult, identify
 from .options import FitOptions, check_fit_options
 from .kalman import kalman_predictor
-from .lqg import LqgSystem, ParametrisedModel
+from .lqg import LqgSystem, ParametrisedModel, Rhythm, StateReadout
 from .models import Drcm4
 from .simulate import simulate
 from .udfilter import ud_filter
@@ -45,6 +45,8 @@ __all__ = [
     "Drcm4",
     "LqgSystem",
     "ParametrisedModel",
+    "StateReadout",
+    "Rhythm",
     "FitResult",
     "identify",
     "check_fit_options",

@@ -20,6 +20,7 @@ from typing import Any, Iterable, Literal, Sequence
 
 from .errors import InputError
 from .identify import FitResult, identify
+from .lqg import ParametrisedModel
 
 __all__ = ["identify_many"]
 
@@ -38,7 +39,7 @@ def _limit_blas_threads() -> None:
 
 def _init_worker() -> None:
     _limit_blas_threads()
-    from ._kernels import warmup
+    from . import warmup
 
     warmup()
 
@@ -59,9 +60,9 @@ def _chunks(items: list, size: int) -> list[list]:
 
 
 def identify_many(
-    model,
+    model: ParametrisedModel,
     series: Iterable[Sequence[float]],
-    theta0=(1e-4, 1e-4),
+    theta0=None,
     *,
     method: Literal["aqf", "mle"] = "aqf",
     n_jobs: int | None = None,
@@ -77,7 +78,8 @@ def identify_many(
     ----------
     model : ParametrisedModel, e.g. :class:`aqf.Drcm4`; its prior is resolved per series.
     series : iterable of (N,) array_like, NaN for missing samples (lengths may differ).
-    theta0, method, **identify_kwargs : passed to :func:`aqf.identify` for every series.
+    theta0, method, **identify_kwargs : passed to :func:`aqf.identify` for every series
+        (theta0 None: ``model.default_theta0()``).
     n_jobs : worker processes; default ``os.cpu_count()``. 1 (or a single series) fits in
         this process.
     chunksize : series per task; default about len(series) / (4 n_jobs), at least 1.
@@ -115,7 +117,7 @@ def identify_many(
         if executor is not None:
             parts = list(executor.map(_fit_chunk, tasks))
         else:
-            from ._kernels import warmup
+            from . import warmup
 
             warmup()  # compile or load once here, so that forked workers inherit the code
             if mp_context is None and "fork" in multiprocessing.get_all_start_methods():

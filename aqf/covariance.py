@@ -7,11 +7,16 @@ sandwich with a Newey-West long-run variance of the per-window scores.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .functional import loglikelihood
+from .functional import AqfResiduals
 
-__all__ = ["fisher_information", "estimate_covariance", "solve_psd"]
+if TYPE_CHECKING:  # the objective imports this module for fisher_information
+    from .objective import Evaluation, Objective
+
+__all__ = ["fisher_information", "estimate_covariance", "mle_covariance", "aqf_covariance", "solve_psd"]
 
 
 def fisher_information(run) -> np.ndarray:
@@ -28,37 +33,50 @@ def fisher_information(run) -> np.ndarray:
     return 0.5 * (dD / D) @ (dD / D).T + (dr / np.sqrt(D)) @ (dr / np.sqrt(D)).T
 
 
-def estimate_covariance(obj, method: str, theta: np.ndarray, cache: dict) -> np.ndarray:
-    """Asymptotic covariance of theta_hat.
+def estimate_covariance(objective: "Objective", evaluation: "Evaluation") -> np.ndarray:
+    """Asymptotic covariance of theta_hat from the objective's last full pass.
 
-    "mle": the inverse observed information, the Hessian of -log L by central differences
-    (relative step 1e-4) of the analytic Algorithm-2 gradient (2p extra passes, counted in
-    n_evaluations); the inverse expected (Fisher) information if that Hessian is not
-    positive definite. The observed information is the better calibrated of the two in
-    the Monte Carlo of docs/accuracy.md (the expected one overstates SE(lambda) by ~25 %).
-    "aqf": the M-estimator sandwich A^-1 Omega A^-1 / T with A = 1/T sum deps^T deps
-    (Gauss-Newton) and Omega the Newey-West (Bartlett) long-run variance of the per-window
-    scores eps^T deps, since windows overlap and the filter correlates them.
+    "mle": :func:`mle_covariance`; "aqf": :func:`aqf_covariance`.
     """
-    problem = obj.problem
-    if method == "mle":
-        p = theta.size
-        Hm = np.empty((p, p))
-        try:
-            for i in range(p):
-                h = 1e-4 * theta[i]
-                tp, tm = theta.copy(), theta.copy()
-                tp[i] += h
-                tm[i] -= h
-                obj.n_evaluations += 2
-                Hm[:, i] = -(loglikelihood(problem, tp).gradient - loglikelihood(problem, tm).gradient) / (2 * h)
-            Hm = 0.5 * (Hm + Hm.T)
-            if np.all(np.isfinite(Hm)) and np.all(np.linalg.eigvalsh(Hm) > 0):
-                return solve_psd(Hm)
-        except (np.linalg.LinAlgError, ValueError):
-            pass
-        return solve_psd(cache["info_theta"] * cache["n_obs"])
-    res = cache["res"]
+    if objective.method == "mle":
+        return mle_covariance(objective, evaluation)
+    return aqf_covariance(evaluation.residuals)
+
+
+def mle_covariance(objective: "Objective", evaluation: "Evaluation") -> np.ndarray:
+    """The inverse observed information at theta_hat.
+
+    The Hessian of -log L by central differences (relative step 1e-4) of the analytic
+    Algorithm-2 gradient (2p extra passes, counted by the objective); the inverse expected
+    (Fisher) information if that Hessian is not positive definite. The observed information
+    is the better calibrated of the two in the Monte Carlo of docs/accuracy.md (the
+    expected one overstates SE(lambda) by ~25 %).
+    """
+    theta = evaluation.theta
+    p = theta.size
+    Hm = np.empty((p, p))
+    try:
+        for i in range(p):
+            h = 1e-4 * theta[i]
+            tp, tm = theta.copy(), theta.copy()
+            tp[i] += h
+            tm[i] -= h
+            Hm[:, i] = -(objective.loglikelihood_gradient(tp) - objective.loglikelihood_gradient(tm)) / (2 * h)
+        Hm = 0.5 * (Hm + Hm.T)
+        if np.all(np.isfinite(Hm)) and np.all(np.linalg.eigvalsh(Hm) > 0):
+            return solve_psd(Hm)
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    return solve_psd(evaluation.info_theta * evaluation.n_obs)
+
+
+def aqf_covariance(res: AqfResiduals) -> np.ndarray:
+    """The M-estimator sandwich A^-1 Omega A^-1 / T of the AQF.
+
+    A = 1/T sum deps^T deps (Gauss-Newton) and Omega the Newey-West (Bartlett) long-run
+    variance of the per-window scores eps^T deps, since windows overlap and the filter
+    correlates them.
+    """
     eps = np.nan_to_num(res.eps)  # dropped components contribute nothing
     deps = np.nan_to_num(res.deps)
     scores = np.einsum("tr,ptr->tp", eps, deps)  # s_t = eps_t^T deps_t

@@ -6,14 +6,16 @@ Fig. 1 curve H g[t]) and, from the same array step, the a posteriori (filtered) 
     x[t|t] = g[t] + P H^T B^{-1} r = g[t] + P H^T b,   b = (U_B D_B)^{-1} r  (U_B = 1, m = 1)
     P[t|t] = P - P H^T D_B^{-1} H P,
 
-with no matrix inverse. The circadian pair rotates by omega tau per sample, so the
-final filtered (x1, x2), which has seen every sample, gives the amplitude
-sqrt(2 (x1^2 + x2^2)) and the clock time of the peak of x1 + x2.
+with no matrix inverse. What is reported is the model's: its
+:class:`aqf.lqg.StateReadout` says which linear functionals of x[t|t] are the daily mean,
+the circadian wave and the deviation, and its ``rhythm`` reads the amplitude and the peak
+time off the final filtered state, which has seen every sample (for the 4dDRCM the
+circadian pair rotates by omega tau per sample: amplitude sqrt(2 (x1^2 + x2^2)), peak of
+x1 + x2).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
@@ -22,7 +24,7 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 
 from .errors import InputError
 from .functional import prepare, run_filter
-from .lqg import check_theta
+from .lqg import ParametrisedModel, Rhythm, check_theta
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
 
@@ -48,29 +50,31 @@ class Estimate:
     ----------
     curve : (N,) H x[t|t], the fitted temperature curve.
     predicted_curve : (N,) H g[t], the one-step prediction (the paper's Fig. 1 curve).
-    circadian : (N,) x1 + x2 filtered, the circadian component.
-    deviation : (N,) x3 filtered, the thermoregulation deviation.
-    daily_mean, daily_mean_std : (N,) x4[t|t] and its standard deviation sqrt(P[t|t]_44).
+    circadian : (N,) the filtered circadian wave (x1 + x2 for the 4dDRCM), or None for a
+        model without one.
+    deviation : (N,) the filtered thermoregulation deviation (x3), or None.
+    daily_mean, daily_mean_std : (N,) the filtered daily mean (x4[t|t]) and its standard
+        deviation (sqrt(P[t|t]_44)).
     daily_mean_final, daily_mean_final_std : at the last sample (all data seen).
-    amplitude : amplitude of the circadian wave (C).
+    amplitude : amplitude of the circadian wave (C), or None.
     acrophase_minutes : time of the peak, minutes after midnight when ``start`` is given,
-        else minutes after z[0] modulo the period.
-    acrophase_clock : "HH:MM" when ``start`` is given, else None.
+        else minutes after z[0] modulo the period; None without a wave.
+    acrophase_clock : "HH:MM" when ``start`` is given and the model has a wave, else None.
     standardized_innovations : (N,) r[t] / sqrt(B[t]); NaN where z[t] is missing.
     whiteness : Ljung-Box test of the standardized innovations.
-    state : (N, 4) x[t|t]; covariance : (N, 4, 4) P[t|t].
+    state : (N, n) x[t|t]; covariance : (N, n, n) P[t|t].
     """
 
     curve: np.ndarray
     predicted_curve: np.ndarray
-    circadian: np.ndarray
-    deviation: np.ndarray
+    circadian: np.ndarray | None
+    deviation: np.ndarray | None
     daily_mean: np.ndarray
     daily_mean_std: np.ndarray
     daily_mean_final: float
     daily_mean_final_std: float
-    amplitude: float
-    acrophase_minutes: float
+    amplitude: float | None
+    acrophase_minutes: float | None
     acrophase_clock: str | None
     standardized_innovations: np.ndarray
     whiteness: Whiteness
@@ -102,15 +106,15 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
     return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, float(np.var(x, ddof=1)))
 
 
-def estimate(model, theta, z, start: datetime | None = None) -> Estimate:
-    """Filter the series with theta and summarise it (4dDRCM).
+def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) -> Estimate:
+    """Filter the series with theta and summarise it.
 
     Parameters
     ----------
-    model : :class:`aqf.Drcm4`; its prior is resolved on ``z`` by ``model.estimation_prior``
-        (for "auto": the cosinor mean with a diffuse covariance, so that the reported
-        daily-mean std is not overconfident).
-    theta : (2,) [lambda, sigma].
+    model : ParametrisedModel, e.g. :class:`aqf.Drcm4`; its prior is resolved on ``z`` for
+        the purpose "estimate" (for the 4dDRCM "auto" prior: the cosinor mean with a
+        diffuse covariance, so that the reported daily-mean std is not overconfident).
+    theta : (p,) parameters, e.g. [lambda, sigma].
     z : (N,) measurements, NaN for missing samples.
     start : time of z[0], to express the acrophase as a clock time.
 
@@ -118,62 +122,72 @@ def estimate(model, theta, z, start: datetime | None = None) -> Estimate:
     -------
     Estimate
     """
-    if hasattr(model, "estimation_prior"):
-        model = model.estimation_prior(np.asarray(z, dtype=float))
-    problem = prepare(model, z)
+    problem = prepare(model, z, purpose="estimate")
     theta = check_theta(theta, len(problem.model.param_names))
     system, run = run_filter(problem, theta, sensitivities=False)
-    if system.m != 1 or system.n != 4:
-        raise InputError("estimate summarises the 4dDRCM (4 states, one output)", field="model")
+    if system.m != 1:
+        raise InputError("estimate summarises a series with one output", field="model")
+    x_f, P_f, std_innov = _filtered(problem.z[:, 0], system.H[0], run)
+    readout = problem.model.readout
+    mean, mean_std = _component(readout.daily_mean, x_f, P_f)
+    circadian = None if readout.circadian is None else x_f @ readout.circadian
+    deviation = None if readout.deviation is None else x_f @ readout.deviation
     N = problem.z.shape[0]
-    H = system.H
-    P = np.einsum("tij,tj,tkj->tik", run.U[:N], run.d[:N], run.U[:N])  # P = U D U^T
-    # One output (4dDRCM): U_B = 1, so G = P H^T and the update is a rank-one correction,
-    # vectorised over t (a per-sample LAPACK call costs seconds under threaded BLAS).
-    obs = np.isfinite(problem.z[:, 0])
-    b = np.where(obs, run.b[:, 0], 0.0)
-    d_B = np.where(obs, run.d_B[:, 0], 1.0)
-    PHt = P @ H[0]  # (N, n)
-    x_f = run.g[:N] + PHt * b[:, None]  # x[t|t] = g + P H^T B^-1 r
-    P_f = P - np.einsum("ti,tj->tij", PHt, PHt) / d_B[:, None, None]  # P - P H^T B^-1 H P
-    P_f[~obs] = P[~obs]
-    std_innov = np.where(obs, b * np.sqrt(d_B), np.nan)  # r / sqrt(B)
-    curve = x_f @ H[0]
-    predicted = run.g[:N] @ H[0]
-
-    tau, period = problem.model.tau, problem.model.period
-    omega = 2.0 * math.pi / period
-    x1, x2 = x_f[-1, 0], x_f[-1, 1]
-    amplitude = math.sqrt(2.0 * (x1 * x1 + x2 * x2))
-    # x1 + x2 = amplitude cos(phi_t - pi/4), phi advancing by omega per minute: the next
-    # peak after the last sample comes ((pi/4 - phi) mod 2 pi) / omega minutes later
-    phi = math.atan2(x2, x1)
-    delay = ((math.pi / 4.0 - phi) % (2.0 * math.pi)) / omega
-    peak_after_start = ((N - 1) * tau + delay) % period
-    clock = None
-    if start is not None:
-        midnight = start.replace(hour=0, minute=0, second=0, microsecond=0)
-        offset = (start - midnight).total_seconds() / 60.0
-        acrophase = (offset + peak_after_start) % period
-        peak = midnight + timedelta(minutes=acrophase)
-        clock = f"{peak.hour:02d}:{peak.minute:02d}"
-    else:
-        acrophase = peak_after_start
-    mean_std = np.sqrt(np.maximum(P_f[:, 3, 3], 0.0))
+    rhythm = problem.model.rhythm(x_f[-1], N - 1)
+    amplitude, acrophase, clock = (None, None, None) if rhythm is None else _acrophase(rhythm, start)
     return Estimate(
-        curve=curve,
-        predicted_curve=predicted,
-        circadian=x_f[:, 0] + x_f[:, 1],
-        deviation=x_f[:, 2],
-        daily_mean=x_f[:, 3],
+        curve=x_f @ system.H[0],
+        predicted_curve=run.g[:N] @ system.H[0],
+        circadian=circadian,
+        deviation=deviation,
+        daily_mean=mean,
         daily_mean_std=mean_std,
-        daily_mean_final=float(x_f[-1, 3]),
+        daily_mean_final=float(mean[-1]),
         daily_mean_final_std=float(mean_std[-1]),
         amplitude=amplitude,
-        acrophase_minutes=float(acrophase),
+        acrophase_minutes=acrophase,
         acrophase_clock=clock,
         standardized_innovations=std_innov,
         whiteness=ljung_box(std_innov),
         state=x_f,
         covariance=P_f,
     )
+
+
+def _filtered(z: np.ndarray, h: np.ndarray, run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x[t|t], P[t|t] and r[t] / sqrt(B[t]) of a one-output pass (h the row of H).
+
+    With one output U_B = 1, so G = P h^T and the update is a rank-one correction,
+    vectorised over t (a per-sample LAPACK call costs seconds under threaded BLAS).
+    """
+    N = z.shape[0]
+    P = np.einsum("tij,tj,tkj->tik", run.U[:N], run.d[:N], run.U[:N])  # P = U D U^T
+    obs = np.isfinite(z)
+    b = np.where(obs, run.b[:, 0], 0.0)
+    d_B = np.where(obs, run.d_B[:, 0], 1.0)
+    PHt = P @ h  # (N, n)
+    x_f = run.g[:N] + PHt * b[:, None]  # x[t|t] = g + P H^T B^-1 r
+    P_f = P - np.einsum("ti,tj->tij", PHt, PHt) / d_B[:, None, None]  # P - P H^T B^-1 H P
+    P_f[~obs] = P[~obs]
+    std_innov = np.where(obs, b * np.sqrt(d_B), np.nan)  # r / sqrt(B)
+    return x_f, P_f, std_innov
+
+
+def _component(weights: np.ndarray, x_f: np.ndarray, P_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """c^T x[t|t] and its standard deviation sqrt(c^T P[t|t] c) for the weights c."""
+    var = np.einsum("i,tij,j->t", weights, P_f, weights)
+    return x_f @ weights, np.sqrt(np.maximum(var, 0.0))
+
+
+def _acrophase(rhythm: Rhythm, start: datetime | None) -> tuple[float, float, str | None]:
+    """Amplitude, acrophase in minutes (after midnight when ``start`` is given) and "HH:MM"."""
+    clock = None
+    if start is not None:
+        midnight = start.replace(hour=0, minute=0, second=0, microsecond=0)
+        offset = (start - midnight).total_seconds() / 60.0
+        acrophase = (offset + rhythm.peak_minutes) % rhythm.period
+        peak = midnight + timedelta(minutes=acrophase)
+        clock = f"{peak.hour:02d}:{peak.minute:02d}"
+    else:
+        acrophase = rhythm.peak_minutes
+    return float(rhythm.amplitude), float(acrophase), clock

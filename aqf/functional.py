@@ -21,7 +21,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from .errors import SeriesTooShortError
-from .lqg import LqgSystem, ParametrisedModel, check_series, check_theta
+from .lqg import LqgSystem, ParametrisedModel, Purpose, check_series, check_theta
 from .observability import (
     ObservabilityStructure,
     check_nonsingular,
@@ -64,11 +64,17 @@ def min_samples(model: ParametrisedModel) -> int:
     return int(model.min_samples())
 
 
-def prepare(model: ParametrisedModel, z: Sequence[float] | np.ndarray, *, field: str = "z") -> Problem:
-    """Validate the series, resolve the model's prior on it and fix the AQF structure."""
+def prepare(
+    model: ParametrisedModel, z: Sequence[float] | np.ndarray, *, purpose: Purpose = "aqf", field: str = "z"
+) -> Problem:
+    """Validate the series, resolve the model's prior on it for ``purpose`` and fix the AQF structure.
+
+    ``purpose`` is what the filter passes serve: "aqf" (the functional and the filter),
+    "likelihood" (method "mle") or "estimate" (see :meth:`ParametrisedModel.prior_for`).
+    """
     m = 1 if model.observability_indices is None else len(model.observability_indices)
     z2 = check_series(z, m, min_samples(model), field=field)
-    resolved = model.resolve_prior(z2[:, 0] if m == 1 else z2)
+    resolved = model.prior_for(purpose, z2)
     indices = resolved.observability_indices
     if indices is None:
         theta_mid = np.sqrt(np.prod(resolved.default_bounds(), axis=1))

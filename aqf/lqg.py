@@ -3,20 +3,30 @@
 A model family (``aqf.models.drcm4`` is one) is anything that satisfies
 :class:`ParametrisedModel`: it turns theta into an :class:`LqgSystem`, the matrices of
 eq. 1 at theta together with their partial derivatives, which is all that the filters
-(Algorithms 1-2), the AQF and the identification need. Another family is a new module,
-not a fork.
+(Algorithms 1-2), the AQF and the identification need, and it says which parts of the
+state :func:`aqf.estimate` reports. Another family is a new module implementing the
+protocol (``tests/models/ar1_level.py`` is a second, small one).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Literal, NamedTuple, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
 from .errors import InputError, ParameterDomainError
 
-__all__ = ["LqgSystem", "ParametrisedModel", "check_theta", "check_series"]
+__all__ = [
+    "LqgSystem",
+    "ParametrisedModel",
+    "Purpose",
+    "PURPOSES",
+    "StateReadout",
+    "Rhythm",
+    "check_theta",
+    "check_series",
+]
 
 
 @dataclass(frozen=True)
@@ -63,28 +73,102 @@ class LqgSystem:
         return self.dPhi.shape[0]
 
 
+#: What a prior is resolved for: the AQF (and the filter passes of the identification),
+#: the likelihood of method "mle", and the state estimate of :func:`aqf.estimate`. A model
+#: may give each purpose its own data-derived prior (the 4dDRCM "auto" prior does).
+Purpose = Literal["aqf", "likelihood", "estimate"]
+PURPOSES: tuple[Purpose, ...] = ("aqf", "likelihood", "estimate")
+
+
+class StateReadout(NamedTuple):
+    """Which linear functionals of the state :func:`aqf.estimate` reports, as (n,) weights.
+
+    The quantity is ``weights @ x`` and its variance ``weights @ P @ weights``; a model
+    without such a component gives None, and the matching fields of the estimate are None.
+    """
+
+    daily_mean: np.ndarray
+    """The daily mean (MESOR) of the temperature."""
+    circadian: np.ndarray | None
+    """The circadian wave."""
+    deviation: np.ndarray | None
+    """The thermoregulation deviation (the stochastic part of the signal)."""
+
+
+class Rhythm(NamedTuple):
+    """The circadian wave read off one filtered state."""
+
+    amplitude: float
+    """Half the peak-to-trough range of the wave (C)."""
+    peak_minutes: float
+    """Time of a peak of the wave in minutes after the first sample, in [0, period)."""
+    period: float
+    """Its period in minutes."""
+
+
 @runtime_checkable
 class ParametrisedModel(Protocol):
-    """What a model family provides to the filters and the identification."""
+    """What a model family provides to the filters, the identification and the estimate.
+
+    Generic code (:mod:`aqf.functional`, :mod:`aqf.identify`, :mod:`aqf.estimate`,
+    :mod:`aqf.batch`, :mod:`aqf.simulate`) uses these members and nothing else. theta may
+    hold any parameters of the system, including the measurement noise R (``system``
+    then fills ``dR``); its length p is ``len(param_names)``.
+    """
 
     param_names: tuple[str, ...]
     """Names of theta's components, in order."""
 
-    def system(self, theta: np.ndarray) -> LqgSystem:
-        """The LQG system S(theta) with its derivatives (prior already resolved)."""
-
-    def resolve_prior(self, z: np.ndarray) -> "ParametrisedModel":
-        """The same model with its initial condition fixed for the series ``z``."""
-
-    def default_bounds(self) -> np.ndarray:
-        """(p, 2) array of [low, high] per parameter, inside the domain."""
-
-    def check_domain(self, theta: np.ndarray, field: str = "theta") -> None:
-        """Raise ParameterDomainError when theta is outside the parameter domain."""
+    scale_parameter: int | None
+    """Index in theta of the process-noise scale that the AQF may leave unidentified
+    (``identify``'s scale fallback fixes it by mean(r^2 / B) = 1), or None."""
 
     @property
     def observability_indices(self) -> tuple[int, ...] | None:
-        """Known partial observability indices p_j (eq. 6), or None to compute them."""
+        """Known partial observability indices p_j (eq. 6), one per output, or None to
+        compute them from the system (then the model has one output)."""
+
+    def system(self, theta: np.ndarray) -> LqgSystem:
+        """The LQG system S(theta) with its derivatives; the prior must be resolved
+        (a model returned by :meth:`prior_for` or :meth:`with_initial_state`)."""
+
+    def prior_for(self, purpose: Purpose, z: np.ndarray) -> "ParametrisedModel":
+        """The same model with its initial condition (x0bar, Pi0) fixed for the series
+        ``z`` ((N, m), NaN where missing) and the purpose; a model whose prior is already
+        fixed returns itself."""
+
+    def with_initial_state(self, x0: np.ndarray) -> "ParametrisedModel":
+        """The same model started at the known state x0, so that ``system`` needs no
+        series (:func:`aqf.simulate` uses its dynamics)."""
+
+    def true_initial_state(self) -> np.ndarray:
+        """The initial state of a simulation when none is given (eq. 5 for the 4dDRCM);
+        an InputError naming the missing field when the model does not know it."""
+
+    def default_theta0(self) -> np.ndarray:
+        """(p,) the start of the identification when the caller gives none."""
+
+    def default_bounds(self) -> np.ndarray:
+        """(p, 2) array of [low, high] per parameter, 0 < low < high, inside the domain."""
+
+    def check_domain(self, theta: np.ndarray, field: str = "theta") -> None:
+        """Raise ParameterDomainError (``.field`` = ``field``) when theta is outside the
+        parameter domain."""
+
+    def min_samples(self) -> int:
+        """The fewest measured samples that a series needs for the identification."""
+
+    def search_candidates(self, z: np.ndarray) -> np.ndarray:
+        """(c, p) starting candidates for the identification's search, derived from the
+        series ``z`` ((N, m)) alone, inside ``default_bounds()``."""
+
+    @property
+    def readout(self) -> StateReadout:
+        """The components of the state that :func:`aqf.estimate` reports."""
+
+    def rhythm(self, x: np.ndarray, index: int) -> Rhythm | None:
+        """The circadian wave of the state x filtered at sample ``index``, or None for a
+        model without one."""
 
 
 def check_theta(theta: Sequence[float] | np.ndarray, p: int, field: str = "theta") -> np.ndarray:

@@ -1,15 +1,44 @@
 """Local optimizers of :func:`aqf.identify` in u = log(theta), on a memoised objective.
 
-``obj`` provides ``value(u)``, ``value_and_grad_u(u)``, ``info_u(u)`` (a scale-free
-curvature model: Gauss-Newton or Fisher information) and counts ``n_evaluations``.
-Each returns (u, iterations, converged, message).
+``obj`` is an :class:`aqf.objective.Objective`: it provides ``value(u)``,
+``value_and_grad_u(u)``, ``residuals(u)`` and ``jac_u(u)`` (AQF), ``info_u(u)`` (a
+scale-free curvature model, the Fisher information) and counts ``n_evaluations``.
+
+:data:`LOCAL_OPTIMIZERS` maps each name of :data:`aqf.options.OPTIMIZERS` to a function
+``run(obj, u0, lo, hi, *, budget, max_evaluations, tol) -> LocalOutcome`` (``budget``:
+the passes left after the search; ``max_evaluations``: the fit's whole budget).
+
+"least_squares"
+    Bounded trust-region least squares (scipy ``least_squares``, "trf") on the stacked
+    window residuals with the Algorithm-2 Jacobian (eq. 21): Gauss-Newton, the
+    Newton-type case of eq. 19.
+"scoring"
+    Fisher scoring with Levenberg-Marquardt damping (:func:`fisher_scoring`).
+"lbfgsb"
+    L-BFGS-B on the value and gradient, the analogue of the paper's fmincon.
+"gradient"
+    The plain gradient method of eq. 19 (G = I) with Armijo backtracking.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Callable, NamedTuple
 
-__all__ = ["DECREMENT_TOL", "gradient_descent", "fisher_scoring"]
+import numpy as np
+from scipy.optimize import least_squares, minimize
+
+__all__ = ["DECREMENT_TOL", "LocalOutcome", "LOCAL_OPTIMIZERS", "gradient_descent", "fisher_scoring"]
+
+
+class LocalOutcome(NamedTuple):
+    """Where a local optimizer stopped and why."""
+
+    u: np.ndarray
+    """(p,) the last iterate in log(theta)."""
+    n_iterations: int
+    converged: bool
+    """The optimizer met its own tolerance (not a budget stop)."""
+    message: str
 
 #: A stop counts as converged only if the scale-free model of the objective (Gauss-Newton
 #: for the AQF, Fisher for the likelihood) predicts less than this decrease relative to
@@ -18,14 +47,14 @@ __all__ = ["DECREMENT_TOL", "gradient_descent", "fisher_scoring"]
 DECREMENT_TOL = 1e-7
 
 
-def gradient_descent(obj, u0, lo, hi, max_iter: int, gtol: float, ftol: float):
+def gradient_descent(obj, u0, lo, hi, max_iter: int, gtol: float, ftol: float) -> LocalOutcome:
     """Eq. 19 with G = I in log coordinates; Armijo backtracking (sufficient decrease c = 1e-4)."""
     u = np.clip(u0, lo, hi)
     J, g = obj.value_and_grad_u(u)
     beta = 1.0
     for it in range(1, max_iter + 1):
         if np.linalg.norm(g) <= gtol:
-            return u, it - 1, True, "gradient norm below tolerance"
+            return LocalOutcome(u, it - 1, True, "gradient norm below tolerance")
         while True:
             u_new = np.clip(u - beta * g, lo, hi)
             step = u_new - u
@@ -34,17 +63,17 @@ def gradient_descent(obj, u0, lo, hi, max_iter: int, gtol: float, ftol: float):
                 break
             beta *= 0.5
         if np.linalg.norm(step) < 1e-14:
-            return u, it, True, "no descent step left (projected gradient is zero)"
+            return LocalOutcome(u, it, True, "no descent step left (projected gradient is zero)")
         J_old = J
         u = u_new
         J, g = obj.value_and_grad_u(u)
         if abs(J_old - J) <= ftol * max(abs(J), 1e-300):
-            return u, it, True, "relative decrease of J below tolerance"
+            return LocalOutcome(u, it, True, "relative decrease of J below tolerance")
         beta *= 2.0  # let the step grow again after a success
-    return u, max_iter, False, f"stopped after {max_iter} iterations"
+    return LocalOutcome(u, max_iter, False, f"stopped after {max_iter} iterations")
 
 
-def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float):
+def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOutcome:
     """Fisher scoring with Levenberg-Marquardt damping and bounds, in log(theta).
 
     The model of the objective is m(du) = J + g du + du^T I du / 2 (I the expected
@@ -64,7 +93,7 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float):
         it += 1
         free = ~(((u <= lo + 1e-12) & (g > 0)) | ((u >= hi - 1e-12) & (g < 0)))
         if not free.any():
-            return u, it, True, "every parameter on a bound with the gradient pointing out"
+            return LocalOutcome(u, it, True, "every parameter on a bound with the gradient pointing out")
         A0 = Iu[np.ix_(free, free)]
         try:
             newton = np.linalg.lstsq(A0, g[free], rcond=1e-13)[0]
@@ -72,7 +101,7 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float):
         except np.linalg.LinAlgError:
             decrement = np.inf
         if decrement <= tol * (1.0 + abs(J)):
-            return u, it, True, "Newton decrement below tolerance"
+            return LocalOutcome(u, it, True, "Newton decrement below tolerance")
         accepted = False
         for _ in range(40):
             step = np.zeros_like(u)
@@ -110,10 +139,10 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float):
             radius = 0.25 * max(np.linalg.norm(step), 1e-12)
             mu = max(4.0 * mu, 1e-3)
             if obj.n_evaluations >= max_evaluations:
-                return u, it, False, f"stopped after {max_evaluations} evaluations"
+                return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
         if not accepted:
             ok = decrement <= DECREMENT_TOL * (1.0 + abs(J))
-            return u, it, ok, "no acceptable step left" + ("" if ok else " (not stationary)")
+            return LocalOutcome(u, it, ok, "no acceptable step left" + ("" if ok else " (not stationary)"))
         u, J_old = u_new, J
         J, g = obj.value_and_grad_u(u)
         Iu = obj.info_u(u)
@@ -123,5 +152,38 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float):
             if mu < 1e-8:
                 mu = 0.0
         if abs(J_old - J) <= tol * (1.0 + abs(J)) and pred <= 10 * tol * (1.0 + abs(J)):
-            return u, it, True, "predicted and actual decrease below tolerance"
-    return u, it, False, f"stopped after {max_evaluations} evaluations"
+            return LocalOutcome(u, it, True, "predicted and actual decrease below tolerance")
+    return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
+
+
+def _least_squares(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    out = least_squares(
+        obj.residuals, u0, jac=obj.jac_u, bounds=(lo, hi), method="trf",
+        ftol=tol, xtol=tol, gtol=tol, max_nfev=budget, x_scale=1.0,
+    )  # fmt: skip
+    return LocalOutcome(out.x, int(out.nfev), bool(out.status > 0), str(out.message))
+
+
+def _scoring(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    return fisher_scoring(obj, u0, lo, hi, max_evaluations, tol)  # counts the search passes itself
+
+
+def _lbfgsb(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    out = minimize(
+        obj.value_and_grad_u, u0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+        options={"maxfun": budget, "ftol": tol, "gtol": 1e-8, "maxls": 40},
+    )  # fmt: skip
+    return LocalOutcome(out.x, int(out.nit), bool(out.success), str(out.message))
+
+
+def _gradient(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    return gradient_descent(obj, u0, lo, hi, budget, gtol=1e-8, ftol=tol)
+
+
+#: name -> run(obj, u0, lo, hi, *, budget, max_evaluations, tol) -> LocalOutcome
+LOCAL_OPTIMIZERS: dict[str, Callable[..., LocalOutcome]] = {
+    "least_squares": _least_squares,
+    "scoring": _scoring,
+    "lbfgsb": _lbfgsb,
+    "gradient": _gradient,
+}

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from .errors import InputError
-from .lqg import check_theta
+from .lqg import ParametrisedModel, check_theta
 
 __all__ = ["simulate"]
 
 
-def simulate(model, theta, n: int, seed=None, *, x0=None, return_states: bool = False):
+def simulate(model: ParametrisedModel, theta, n: int, seed=None, *, x0=None, return_states: bool = False):
     """Simulate z[0..n-1] from the model at theta.
 
     Conventions (SPEC section 0): rng = numpy.random.default_rng(seed); w = standard
@@ -41,8 +39,7 @@ def simulate(model, theta, n: int, seed=None, *, x0=None, return_states: bool = 
         x0 = model.true_initial_state()
     x0 = np.asarray(x0, dtype=float)
     dim = x0.shape[0]
-    # Only the dynamics matter here; the filter prior is replaced by a placeholder.
-    S = dataclasses.replace(model, prior="explicit", x0bar=x0, Pi0=np.eye(dim)).system(theta)
+    S = model.with_initial_state(x0).system(theta)  # only the dynamics and x0 matter here
     rng = np.random.default_rng(seed)
     w = rng.standard_normal((n, S.q)) @ np.linalg.cholesky(S.Q).T
     v = rng.standard_normal((n, S.m)) @ np.linalg.cholesky(S.R).T

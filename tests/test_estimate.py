@@ -37,7 +37,7 @@ def test_filtered_state_equals_statsmodels(two_days, prior):
     model, z, _ = two_days
     model = aqf.Drcm4(u_star=36.0, prior=prior)
     est = aqf.estimate(model, THETA_TRUE, z)
-    problem = aqf.prepare(model.estimation_prior(z), z)
+    problem = aqf.prepare(model, z, purpose="estimate")
     res = Drcm4StateSpace(problem.z[:, 0], problem.model, THETA_TRUE).ssm.filter()
     assert rel_err(est.state, res.filtered_state.T) < RTOL_FILTER_VS_KF
     assert rel_err(est.covariance, np.moveaxis(res.filtered_state_cov, 2, 0)) < RTOL_FILTER_VS_KF

@@ -36,7 +36,7 @@ from tolerances import MP_DPS, RTOL_EXACT_ALGEBRA, RTOL_FD, RTOL_MP_SELF
 
 EPS = np.finfo(float).eps
 THETAS = [(1e-4, 1e-4), (1e-3, 0.1), (0.01, 0.3), (0.1, 1.0), (1.0, 2.0)]
-MODEL = aqf.Drcm4(u_star=36.0).resolve_prior(np.zeros(8))
+MODEL = aqf.Drcm4(u_star=36.0).prior_for("aqf", np.zeros(8))
 
 
 def _csd(model, lam):

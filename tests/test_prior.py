@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import aqf
-from aqf.prior import (
+from aqf.models.prior import (
     FILTER_INFLATION,
     LIKELIHOOD_INFLATION,
     auto_prior,
@@ -44,19 +44,24 @@ def test_auto_prior_maps_the_cosinor_to_the_rotation_pair():
     assert np.all(np.diag(Pi_l) >= np.diag(Pi0)) and Pi_l[3, 3] > Pi0[3, 3]
 
 
-def test_resolve_prior_and_likelihood_prior():
+def test_prior_for_each_purpose():
     z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=1)
     auto = aqf.Drcm4()
     assert auto.prior == "auto" and auto.stationary_deviation
-    r = auto.resolve_prior(z)
-    lp = auto.likelihood_prior(z)
-    assert r.prior == lp.prior == "explicit" and lp.stationary_deviation
+    r = auto.prior_for("aqf", z)
+    lp = auto.prior_for("likelihood", z)
+    ep = auto.prior_for("estimate", z)
+    assert r.prior == lp.prior == ep.prior == "explicit" and lp.stationary_deviation and ep.stationary_deviation
     np.testing.assert_allclose(lp.x0bar, r.x0bar)
+    np.testing.assert_allclose(ep.x0bar, r.x0bar)
     assert lp.Pi0[3, 3] > r.Pi0[3, 3]
+    np.testing.assert_allclose(ep.Pi0, np.diag([1.0, 1.0, 1.0, 4.0]))  # Pi0[2, 2] follows sigma^2
+    assert r.prior_for("likelihood", z) is r  # a resolved prior stays as it is
     paper = aqf.Drcm4(u_star=36.0)
-    np.testing.assert_allclose(paper.likelihood_prior(z).Pi0, paper.resolve_prior(z).Pi0)
-    np.testing.assert_allclose(paper.resolve_prior(z).x0bar, [0.5, -0.5, 0.0, 36.0])
-    diffuse = aqf.Drcm4(prior="diffuse").resolve_prior(z)
+    for purpose in ("likelihood", "estimate"):
+        np.testing.assert_allclose(paper.prior_for(purpose, z).Pi0, paper.prior_for("aqf", z).Pi0)
+    np.testing.assert_allclose(paper.prior_for("aqf", z).x0bar, [0.5, -0.5, 0.0, 36.0])
+    diffuse = aqf.Drcm4(prior="diffuse").prior_for("aqf", z)
     np.testing.assert_allclose(diffuse.Pi0, np.diag([1.0, 1.0, 1.0, 4.0]))
     assert diffuse.x0bar[:3].tolist() == [0.0, 0.0, 0.0] and abs(diffuse.x0bar[3] - 36.0) < 1.0
 

@@ -15,15 +15,16 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
-from ..lqg import LqgSystem, check_theta
+from ..lqg import LqgSystem, Purpose, Rhythm, StateReadout, check_theta
 from ..ud import ud_factor
+from .prior import LIKELIHOOD_INFLATION, auto_prior, search_candidates
 
 __all__ = ["Drcm4", "PRIORS"]
 
 PRIORS = ("auto", "diffuse", "paper", "explicit")
 PriorName = Literal["auto", "diffuse", "paper", "explicit"]
 
-#: Diffuse prior covariance in original coordinates (issue 2): diag(1, 1, 1, 4).
+#: Diffuse prior covariance in original coordinates: diag(1, 1, 1, 4).
 _DIFFUSE_PI0 = np.diag([1.0, 1.0, 1.0, 4.0])
 #: Length of the start used for the diffuse prior's robust level (minutes).
 _LEVEL_WINDOW_MIN = 60.0
@@ -52,8 +53,9 @@ class Drcm4:
         * "paper": x0bar = x0 of eq. 5, Pi0 = diag(0.5, 0.5, sigma^2, 1) (knows the truth).
         * "diffuse": x0bar = [0, 0, 0, median of the first hour], Pi0 = diag(1, 1, 1, 4).
         * "auto": derived from the data alone: a least-squares cosinor of z gives x0bar
-          and an inflated cosinor covariance gives Pi0 (:func:`aqf.prior.auto_prior`);
-          the likelihood uses a wider version (:meth:`likelihood_prior`).
+          and an inflated cosinor covariance gives Pi0
+          (:func:`aqf.models.prior.auto_prior`); the likelihood and the estimate use
+          wider versions (:meth:`prior_for`).
     x0bar : (4,) array_like, optional
         Explicit prior mean (original coordinates).
     Pi0 : (4, 4) array_like, optional
@@ -77,6 +79,12 @@ class Drcm4:
     observability_indices = (4,)
     #: theta index of the process-noise scale (for identify's AQF scale fallback)
     scale_parameter = 1
+    #: daily mean x4, circadian wave x1 + x2, deviation x3
+    readout = StateReadout(
+        daily_mean=np.array([0.0, 0.0, 0.0, 1.0]),
+        circadian=np.array([1.0, 1.0, 0.0, 0.0]),
+        deviation=np.array([0.0, 0.0, 1.0, 0.0]),
+    )
 
     def __post_init__(self) -> None:
         for name in ("tau", "period", "R", "Q"):
@@ -146,14 +154,37 @@ class Drcm4:
             raise InputError("the initial state of eq. 5 needs u_star", field="u_star")
         return np.array([0.5, -0.5, 0.0, float(self.u_star)])
 
-    def resolve_prior(self, z: np.ndarray) -> "Drcm4":
-        """This model with x0bar and Pi0 fixed as arrays for the series ``z``.
+    def with_initial_state(self, x0: np.ndarray) -> "Drcm4":
+        """This model started at the known state x0 (x0bar = x0; Pi0 = I, unused by a simulation)."""
+        x0 = np.asarray(x0, dtype=float)
+        return replace(self, prior="explicit", x0bar=x0, Pi0=np.eye(x0.shape[0]))
+
+    def prior_for(self, purpose: Purpose, z: np.ndarray) -> "Drcm4":
+        """This model with x0bar and Pi0 fixed as arrays for the series ``z`` and the purpose.
+
+        * "aqf": the prior as named ("auto": the cosinor prior of
+          :func:`aqf.models.prior.auto_prior`).
+        * "likelihood" (method "mle"): for "auto", the cosinor prior with its covariance
+          inflated by :data:`aqf.models.prior.LIKELIHOOD_INFLATION` (the likelihood must
+          not count the data twice); any other prior as for "aqf".
+        * "estimate" (:func:`aqf.estimate`): for "auto", the cosinor mean with the diffuse
+          covariance diag(1, 1, sigma^2, 4); any other prior as for "aqf". The tight
+          cosinor covariance helps the AQF, but it comes from the same data and makes the
+          reported daily-mean std overconfident (95 % intervals covered u* in 77 % of 100
+          simulated two-day series at the true theta, std 0.048 C against an RMS error of
+          0.081 C); with the diffuse covariance the coverage is 94 % (std 0.077 C, RMS
+          error 0.079 C). See docs/accuracy.md.
 
         A model whose prior is already explicit is returned unchanged.
         """
+        if purpose not in ("aqf", "likelihood", "estimate"):
+            raise InputError(f'purpose must be "aqf", "likelihood" or "estimate", got {purpose!r}', field="purpose")
         if self.prior == "explicit":
             return self
         z = np.asarray(z, dtype=float).reshape(-1)
+        if self.prior == "auto" and purpose == "likelihood":
+            x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self.R, inflation=LIKELIHOOD_INFLATION)
+            return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
         if self.prior == "paper":
             x0bar = self.true_initial_state()
             Pi0 = np.diag([0.5, 0.5, 1.0, 1.0])  # Pi0[2, 2] follows sigma^2
@@ -163,10 +194,11 @@ class Drcm4:
             x0bar = np.array([0.0, 0.0, 0.0, float(np.median(head))])
             Pi0 = _DIFFUSE_PI0.copy()
         else:
-            from ..prior import auto_prior
-
             x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self.R)
-        return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
+        resolved = replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
+        if self.prior == "auto" and purpose == "estimate":
+            return replace(resolved, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
+        return resolved
 
     # -- the system of eq. 3-5 ----------------------------------------------------------
     def system(self, theta: np.ndarray) -> LqgSystem:
@@ -178,7 +210,7 @@ class Drcm4:
         """
         if self.prior != "explicit":
             raise InputError(
-                f'prior "{self.prior}" depends on the data: call resolve_prior(z) first', field="prior"
+                f'prior "{self.prior}" depends on the data: call prior_for(purpose, z) first', field="prior"
             )
         lam, sig = theta[0], theta[1]
         if not (lam > 0 and sig > 0):
@@ -216,48 +248,35 @@ class Drcm4:
             dPi0=dPi0,
         )
 
-    def likelihood_prior(self, z: np.ndarray) -> "Drcm4":
-        """The prior that method "mle" uses: for "auto", the cosinor prior with its
-        covariance inflated by :data:`aqf.prior.LIKELIHOOD_INFLATION` (the likelihood must
-        not count the data twice); any other prior unchanged (see :meth:`resolve_prior`).
-        """
-        if self.prior != "auto":
-            return self.resolve_prior(z)
-        from ..prior import LIKELIHOOD_INFLATION, auto_prior
-
-        z = np.asarray(z, dtype=float).reshape(-1)
-        x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self.R, inflation=LIKELIHOOD_INFLATION)
-        return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
-
-    def estimation_prior(self, z: np.ndarray) -> "Drcm4":
-        """The prior that :func:`aqf.estimate` uses: for "auto", the cosinor mean with the
-        diffuse covariance diag(1, 1, sigma^2, 4); any other prior unchanged.
-
-        The tight cosinor covariance of :meth:`resolve_prior` helps the AQF, but it comes
-        from the same data and makes the reported daily-mean std overconfident (95 %
-        intervals covered u* in 77 % of 100 simulated two-day series at the true theta,
-        std 0.048 C against an RMS error of 0.081 C); with the diffuse covariance the
-        coverage is 94 % (std 0.077 C, RMS error 0.079 C). See docs/accuracy.md.
-        """
-        resolved = self.resolve_prior(z)
-        if self.prior != "auto":
-            return resolved
-        return replace(resolved, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
-
     def search_candidates(self, z: np.ndarray) -> np.ndarray:
         """Starting candidates for :func:`aqf.identify`'s search, from the data alone.
 
-        See :func:`aqf.prior.search_candidates` (a cosinor-residual moment estimate and a
-        small log-grid scaled by the residual spread). Independent of the prior.
+        See :func:`aqf.models.prior.search_candidates` (a cosinor-residual moment estimate
+        and a 4 x 3 log-grid scaled by the residual spread). Independent of the prior.
         """
-        from ..prior import search_candidates
-
         z = np.asarray(z, dtype=float)
         z1 = z[:, 0] if z.ndim == 2 else z
         cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.R)
         b = self.default_bounds()
         return np.clip(cand, b[:, 0], b[:, 1])
 
+    def default_theta0(self) -> np.ndarray:
+        """The paper's start (1e-4, 1e-4) of Algorithm 3."""
+        return np.array([1e-4, 1e-4])
+
     def min_samples(self) -> int:
         """The fewest measured samples a series needs: one AQF window (s = 4) per state plus a window."""
         return 2 * 4
+
+    # -- what the estimate reads off the state ------------------------------------------
+    def rhythm(self, x: np.ndarray, index: int) -> Rhythm:
+        """Amplitude sqrt(2 (x1^2 + x2^2)) and the peak time of x1 + x2 from the state at ``index``.
+
+        x1 + x2 = amplitude cos(phi_t - pi/4), phi advancing by omega per minute: the next
+        peak after sample ``index`` comes ((pi/4 - phi) mod 2 pi) / omega minutes later.
+        """
+        x1, x2 = x[0], x[1]
+        amplitude = math.sqrt(2.0 * (x1 * x1 + x2 * x2))
+        phi = math.atan2(x2, x1)
+        delay = ((math.pi / 4.0 - phi) % (2.0 * math.pi)) / self.omega
+        return Rhythm(amplitude, (index * self.tau + delay) % self.period, self.period)

@@ -1,0 +1,164 @@
+"""The objective of :func:`aqf.identify` in u = log(theta), evaluated by counted filter passes.
+
+One full pass of the adaptive UD filter (Algorithm 2) at theta gives the value, the
+gradient and, for the AQF, the window residuals with their Jacobian (eq. 15, 21), or, for
+the likelihood, the expected information. :class:`Objective` memoises the last full pass
+as an :class:`Evaluation` (the optimizers ask for value, gradient and curvature at the same
+u in turn) and counts every pass it makes, value-only passes included, so that
+``FitResult.n_evaluations`` is the true cost of a fit.
+
+The chain rule dJ/du = theta * dJ/dtheta keeps the Algorithm-2 gradient exact in u.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from .covariance import fisher_information
+from .functional import (
+    AqfResiduals,
+    Problem,
+    aqf_residuals,
+    loglikelihood,
+    loglikelihood_from_run,
+    residuals_from_run,
+    run_filter,
+)
+
+__all__ = ["Evaluation", "Objective"]
+
+
+class Evaluation(NamedTuple):
+    """One full (value and sensitivities) pass of the objective at theta."""
+
+    theta: np.ndarray
+    """(p,) where the pass was made."""
+    value: float
+    """J(theta) (eq. 17) for "aqf"; minus the log-likelihood per measured sample for "mle"."""
+    grad_theta: np.ndarray
+    """(p,) dvalue/dtheta (eq. 20 for "aqf")."""
+    residuals: AqfResiduals | None
+    """"aqf": the window residuals eps and deps of the pass (eq. 15, 21); None for "mle"."""
+    f: np.ndarray | None
+    """"aqf": the stacked residual vector with 0.5 |f|^2 = J; None for "mle"."""
+    jac_theta: np.ndarray | None
+    """"aqf": df/dtheta, (len(f), p); None for "mle"."""
+    info_theta: np.ndarray | None
+    """"mle": the expected information per measured sample, (p, p); None for "aqf"."""
+    n_obs: int
+    """Measured scalar samples of the series."""
+
+
+class Objective:
+    """The AQF or the negative log-likelihood per sample at u = log(theta).
+
+    Parameters
+    ----------
+    problem : the prepared model and series (:func:`aqf.prepare`).
+    method : "aqf" or "mle".
+    burn_in : AQF windows left out at the start.
+    callback : called as callback(theta, value) after each full pass at a new theta.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        method: str,
+        burn_in: int,
+        callback: Callable[[np.ndarray, float], None] | None = None,
+    ):
+        self.problem, self.method, self.burn_in = problem, method, burn_in
+        self.callback = callback
+        self.n_evaluations = 0
+        """Filter passes of every kind."""
+        self.n_value_evaluations = 0
+        """Value-only passes among them (the search, the scale condition)."""
+        self._key: bytes | None = None
+        self._last: Evaluation | None = None
+
+    # -- passes ------------------------------------------------------------------------
+    def value_only(self, u: np.ndarray) -> float:
+        """Objective without sensitivities (for the search); inf outside the domain."""
+        theta = np.exp(u)
+        self._count_value_pass()
+        try:
+            if self.method == "aqf":
+                v = aqf_residuals(self.problem, theta, jacobian=False, burn_in=self.burn_in).value()
+            else:
+                ll = loglikelihood(self.problem, theta, gradient=False)
+                v = -ll.value / ll.n_obs
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return np.inf
+        return float(v) if np.isfinite(v) else np.inf
+
+    def evaluate(self, u: np.ndarray) -> Evaluation:
+        """The full pass at u, memoised: repeated calls at the same u cost nothing."""
+        key = np.asarray(u, dtype=float).tobytes()
+        if key != self._key or self._last is None:
+            theta = np.exp(u)
+            self.n_evaluations += 1
+            self._last = self._full_pass(theta)
+            self._key = key
+            if self.callback is not None:
+                self.callback(theta, self._last.value)
+        return self._last
+
+    def _full_pass(self, theta: np.ndarray) -> Evaluation:
+        system, run = run_filter(self.problem, theta, sensitivities=True)
+        if self.method == "aqf":
+            res = residuals_from_run(self.problem, system, run, burn_in=self.burn_in)
+            f, jac = res.least_squares()
+            n_obs = int(np.isfinite(run.b).sum())
+            return Evaluation(theta, 0.5 * float(f @ f), jac.T @ f, res, f, jac, None, n_obs)
+        ll = loglikelihood_from_run(run)
+        n = ll.n_obs
+        return Evaluation(theta, -ll.value / n, -ll.gradient / n, None, None, None, fisher_information(run) / n, n)
+
+    def loglikelihood_gradient(self, theta: np.ndarray) -> np.ndarray:
+        """d log L / dtheta at theta exactly (not through u), one counted pass."""
+        self.n_evaluations += 1
+        return loglikelihood(self.problem, theta).gradient
+
+    def innovation_variance(self, theta: np.ndarray) -> float:
+        """mean of r^2 / B over the measured samples (1 under the model), one value-only pass."""
+        self._count_value_pass()
+        try:
+            _, run = run_filter(self.problem, theta, sensitivities=False)
+        except (np.linalg.LinAlgError, ValueError):
+            return np.nan
+        m = np.isfinite(run.b)
+        return float(np.mean(run.b[m] ** 2 * run.d_B[m]))
+
+    def _count_value_pass(self) -> None:
+        self.n_evaluations += 1
+        self.n_value_evaluations += 1
+
+    # -- what the local optimizers ask for (all in u) ----------------------------------
+    def value(self, u: np.ndarray) -> float:
+        return self.evaluate(u).value
+
+    def grad_u(self, u: np.ndarray) -> np.ndarray:
+        ev = self.evaluate(u)
+        return ev.grad_theta * ev.theta  # dJ/du = theta dJ/dtheta
+
+    def value_and_grad_u(self, u: np.ndarray) -> tuple[float, np.ndarray]:
+        return self.value(u), self.grad_u(u)
+
+    def residuals(self, u: np.ndarray) -> np.ndarray:
+        return self.evaluate(u).f
+
+    def jac_u(self, u: np.ndarray) -> np.ndarray:
+        ev = self.evaluate(u)
+        return ev.jac_theta * ev.theta[None, :]
+
+    def info_u(self, u: np.ndarray) -> np.ndarray:
+        ev = self.evaluate(u)
+        return ev.info_theta * np.outer(ev.theta, ev.theta)
+
+    def curvature_u(self, u: np.ndarray) -> np.ndarray:
+        """The scale-free model of the objective in u: Gauss-Newton (AQF) or Fisher (MLE)."""
+        if self.method == "aqf":
+            return self.jac_u(u).T @ self.jac_u(u)
+        return self.info_u(u)
