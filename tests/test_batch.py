@@ -9,13 +9,14 @@ import pytest
 
 import aqf
 from aqf.errors import InputError, SeriesTooShortError
+from constants import THETA_TRUE, U_STAR
 
 
 def _series(n, N=288):
-    sim = aqf.Drcm4(u_star=36.0)
+    sim = aqf.Drcm4(u_star=U_STAR)
     out = []
     for seed in range(n):
-        z = aqf.simulate(sim, (0.01, 0.3), N, seed=1000 + seed)
+        z = aqf.simulate(sim, THETA_TRUE, N, seed=1000 + seed)
         if seed % 3 == 1:
             z[40:70] = np.nan  # a gap
         out.append(z)

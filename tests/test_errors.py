@@ -10,9 +10,10 @@ import pytest
 
 import aqf
 from aqf.errors import AqfError, InputError, ParameterDomainError, SeriesTooShortError, UnobservableError
+from constants import SEED_DAY, THETA0, THETA_TRUE, U_STAR
 
-MODEL = aqf.Drcm4(u_star=36.0)
-Z = aqf.simulate(MODEL, (0.01, 0.3), 288, seed=20260101)
+MODEL = aqf.Drcm4(u_star=U_STAR)
+Z = aqf.simulate(MODEL, THETA_TRUE, 288, seed=SEED_DAY)
 W_S = 4  # AQF window of the 4dDRCM
 
 
@@ -59,7 +60,7 @@ BAD_SERIES = [
 @pytest.mark.parametrize("name,z,cls", BAD_SERIES, ids=[c[0] for c in BAD_SERIES])
 def test_identify_rejects_bad_series(no_filter, name, z, cls):
     with pytest.raises(cls) as exc:
-        aqf.identify(MODEL, z, theta0=(1e-4, 1e-4))
+        aqf.identify(MODEL, z, theta0=THETA0)
     _check(exc, cls, "z")
 
 
@@ -67,14 +68,14 @@ def test_identify_rejects_bad_series(no_filter, name, z, cls):
 def test_aqf_and_likelihood_reject_bad_series(no_filter, name, z, cls):
     for f in (aqf.aqf_value, aqf.aqf_value_and_gradient, aqf.loglikelihood):
         with pytest.raises(cls) as exc:
-            f(MODEL, (0.01, 0.3), z)
+            f(MODEL, THETA_TRUE, z)
         _check(exc, cls, "z")
 
 
 def test_min_samples_is_enough():
     n = aqf.min_samples(MODEL)
     assert n >= W_S
-    assert np.isfinite(aqf.aqf_value(MODEL, (0.01, 0.3), Z[:n]))
+    assert np.isfinite(aqf.aqf_value(MODEL, THETA_TRUE, Z[:n]))
 
 
 BAD_THETA0 = [
@@ -101,7 +102,7 @@ def test_identify_rejects_bad_theta0(no_filter, name, theta0, cls):
 
 def test_theta0_outside_explicit_bounds(no_filter):
     with pytest.raises(ParameterDomainError) as exc:
-        aqf.identify(MODEL, Z, theta0=(1e-4, 1e-4), bounds=[[1e-3, 1.0], [1e-3, 1.0]])
+        aqf.identify(MODEL, Z, theta0=THETA0, bounds=[[1e-3, 1.0], [1e-3, 1.0]])
     _check(exc, ParameterDomainError, "theta0")
 
 
@@ -121,7 +122,7 @@ BAD_BOUNDS = [
 @pytest.mark.parametrize("name,bounds,cls", BAD_BOUNDS, ids=[c[0] for c in BAD_BOUNDS])
 def test_identify_rejects_bad_bounds(no_filter, name, bounds, cls):
     with pytest.raises(cls) as exc:
-        aqf.identify(MODEL, Z, theta0=(1e-4, 1e-4), bounds=bounds)
+        aqf.identify(MODEL, Z, theta0=THETA0, bounds=bounds)
     _check(exc, cls, "bounds")
 
 
@@ -144,7 +145,7 @@ def test_other_arguments(no_filter):
 
 def test_burn_in_longer_than_series():
     with pytest.raises(SeriesTooShortError) as exc:
-        aqf.aqf_value(MODEL, (0.01, 0.3), Z[:20], burn_in=100)
+        aqf.aqf_value(MODEL, THETA_TRUE, Z[:20], burn_in=100)
     _check(exc, SeriesTooShortError, "burn_in")
 
 
@@ -175,7 +176,7 @@ def test_all_missing_but_one_window_never_nan():
     z[[3, 50, 51, 52, 120, 121, 122, 199]] = Z[:8]
     t0 = time.perf_counter()
     try:
-        J, G = aqf.aqf_value_and_gradient(MODEL, (0.01, 0.3), z)
+        J, G = aqf.aqf_value_and_gradient(MODEL, THETA_TRUE, z)
     except SeriesTooShortError:
         pass
     else:
@@ -197,8 +198,8 @@ def test_window_check_independent_of_min_samples():
         def min_samples(self) -> int:
             return 1
 
-    model = Lenient(u_star=36.0)
+    model = Lenient(u_star=U_STAR)
     with pytest.raises(SeriesTooShortError, match=r"window s = 4") as exc:
         aqf.prepare(model, Z[:3])
     _check(exc, SeriesTooShortError, "z")
-    assert np.isfinite(aqf.aqf_value(model, (0.01, 0.3), Z[:4]))
+    assert np.isfinite(aqf.aqf_value(model, THETA_TRUE, Z[:4]))

@@ -19,14 +19,14 @@ from aqf.estimate import ljung_box
 from reference.sm_drcm4 import Drcm4StateSpace
 from reference.systems import rel_err
 from tolerances import RTOL_FILTER_VS_KF
+from constants import THETA_TRUE, U_STAR
 
-THETA_TRUE = np.array([0.01, 0.3])
 SEED = 20261212
 
 
 @pytest.fixture(scope="module")
 def two_days():
-    model = aqf.Drcm4(u_star=36.0)
+    model = aqf.Drcm4(u_star=U_STAR)
     z, x = aqf.simulate(model, THETA_TRUE, 576, seed=SEED, return_states=True)
     z[[0, 1, 100, 101, 102, 400]] = np.nan  # gaps, including the start
     return model, z, x
@@ -35,7 +35,7 @@ def two_days():
 @pytest.mark.parametrize("prior", ["paper", "auto", "diffuse"])
 def test_filtered_state_equals_statsmodels(two_days, prior):
     model, z, _ = two_days
-    model = aqf.Drcm4(u_star=36.0, prior=prior)
+    model = aqf.Drcm4(u_star=U_STAR, prior=prior)
     est = aqf.estimate(model, THETA_TRUE, z)
     problem = aqf.prepare(model, z, purpose="estimate")
     res = Drcm4StateSpace(problem.z[:, 0], problem.model, THETA_TRUE).ssm.filter()
@@ -60,7 +60,7 @@ def test_estimate_fields_are_consistent(two_days):
     np.testing.assert_allclose(est.curve, est.state.sum(axis=1))
     assert est.daily_mean_final == est.daily_mean[-1]
     # the daily mean is well determined after two days: within 3 std of u* = 36
-    assert abs(est.daily_mean_final - 36.0) < 3 * est.daily_mean_final_std
+    assert abs(est.daily_mean_final - U_STAR) < 3 * est.daily_mean_final_std
     assert est.daily_mean_std[-1] < est.daily_mean_std[2]  # uncertainty shrinks with data
     # the truth of eq. 5 has amplitude sqrt(2 (0.5^2 + 0.5^2)) = 1
     assert abs(est.amplitude - 1.0) < 0.15
@@ -70,21 +70,21 @@ def test_estimate_fields_are_consistent(two_days):
 @pytest.mark.parametrize("start_hour, start_minute", [(0, 0), (22, 30), (7, 5)])
 def test_acrophase_clock_of_a_noise_free_cosine(start_hour, start_minute):
     """x1 + x2 = sin(omega t) from x0 = [1/2, -1/2] peaks 6 h after the start (SPEC section 2)."""
-    model = aqf.Drcm4(u_star=36.0, R=1e-8)
+    model = aqf.Drcm4(u_star=U_STAR, R=1e-8)
     tau, n = 5.0, 288
     t = np.arange(n) * tau
-    z = 36.0 + np.sin(2 * np.pi * t / 1440.0)
+    z = U_STAR + np.sin(2 * np.pi * t / 1440.0)
     start = datetime(2026, 3, 1, start_hour, start_minute, tzinfo=timezone.utc)
     est = aqf.estimate(model, (0.01, 1e-4), z, start=start)
     expected = (start_hour * 60 + start_minute + 360) % 1440
     assert abs(est.acrophase_minutes - expected) < 0.5  # minutes
     assert est.acrophase_clock == f"{expected // 60:02d}:{expected % 60:02d}"
     assert abs(est.amplitude - 1.0) < 1e-4
-    assert abs(est.daily_mean_final - 36.0) < 1e-4
+    assert abs(est.daily_mean_final - U_STAR) < 1e-4
 
 
 def test_acrophase_without_start_is_relative_to_the_first_sample():
-    model = aqf.Drcm4(u_star=36.0, R=1e-8)
+    model = aqf.Drcm4(u_star=U_STAR, R=1e-8)
     t = np.arange(288) * 5.0
     phase = 2 * np.pi * 500.0 / 1440.0  # peak 500 min after the first sample
     z = 36.5 + 0.7 * np.cos(2 * np.pi * t / 1440.0 - phase)
@@ -118,10 +118,10 @@ def test_daily_mean_std_is_calibrated_with_the_auto_prior():
     the filter kept the tight data-derived covariance of the AQF prior. 60 seeds here:
     the binomial SD of the coverage is 0.03, so 0.85 fails only a real regression.
     """
-    truth = aqf.Drcm4(u_star=36.0)
+    truth = aqf.Drcm4(u_star=U_STAR)
     hits = []
     for seed in range(60):
         z = aqf.simulate(truth, THETA_TRUE, 576, seed=seed)
         est = aqf.estimate(aqf.Drcm4(), THETA_TRUE, z)
-        hits.append(abs(est.daily_mean_final - 36.0) < 1.96 * est.daily_mean_final_std)
+        hits.append(abs(est.daily_mean_final - U_STAR) < 1.96 * est.daily_mean_final_std)
     assert np.mean(hits) >= 0.85

@@ -27,11 +27,10 @@ from aqf.lqg import LqgSystem
 from aqf.observability import standard_observable_form
 from reference.mp_kalman import mp_aqf, mp_aqf_fd_gradient, mp_drcm4_system, mp_loglik
 from tolerances import MP_DPS, RTOL_EXTENDED, RTOL_FILTER_VS_KF, RTOL_MP_SELF
+from constants import N_DAY, SEED_DAY, THETA0, THETA_TRUE, U_STAR
 
-THETA_TRUE = (0.01, 0.3)
-THETA0 = (1e-4, 1e-4)
-SEED_DAY = 20260101
-N_DAY = 288
+#: hashable: the keys of the mpmath reference values
+THETA_TRUE, THETA0 = tuple(THETA_TRUE.tolist()), tuple(THETA0.tolist())
 
 
 @pytest.fixture(params=["kernels", "numpy"])
@@ -39,13 +38,6 @@ def path(request, monkeypatch):
     """The compiled kernels (default) and the numpy reference (aqf.functional._USE_KERNELS)."""
     monkeypatch.setattr(aqf.functional, "_USE_KERNELS", request.param == "kernels", raising=False)
     return request.param
-
-
-@pytest.fixture(scope="module")
-def day():
-    model = aqf.Drcm4(u_star=36.0)
-    z = aqf.simulate(model, THETA_TRUE, N_DAY, seed=SEED_DAY)
-    return aqf.prepare(model, z)
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +153,7 @@ def test_aqf_vs_mpmath_at_domain_corners(theta, prior):
     on the first 96 samples of the day; measured worst relative error 5.3e-9 (dJ/dsigma
     at (1e-6, 1e-6), "auto" prior)."""
     model = aqf.Drcm4(u_star=36.0) if prior == "paper" else aqf.Drcm4()
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA_TRUE, N_DAY, seed=SEED_DAY)[:96]
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, N_DAY, seed=SEED_DAY)[:96]
     problem = aqf.prepare(model, z)
     J, G = aqf.aqf_value_and_gradient(problem, np.array(theta))
     Je, Ge = mp_aqf(mp_drcm4_system(problem.model, theta, dps=MP_DPS), problem.z[:, 0])

@@ -11,10 +11,8 @@ import pytest
 import aqf
 from reference.systems import aqf_from_kalman, obs_matrix_single_output, rel_err, richardson
 from tolerances import RTOL_EXACT_ALGEBRA, RTOL_FD, RTOL_FD_THETA0, RTOL_FILTER_VS_KF
+from constants import SEED_DAY, THETA0, THETA_TRUE, U_STAR
 
-THETA_TRUE = np.array([0.01, 0.3])
-THETA0 = np.array([1e-4, 1e-4])
-SEED_DAY = 20260101
 
 
 @pytest.fixture(params=["kernels", "numpy"])
@@ -26,16 +24,9 @@ def path(request, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def day():
-    model = aqf.Drcm4(u_star=36.0)
-    z = aqf.simulate(model, THETA_TRUE, 288, seed=SEED_DAY)
-    return aqf.prepare(model, z)
-
-
-@pytest.fixture(scope="module")
 def gappy():
     """Half a day with gaps at the start, in the middle (a 35-minute hole), scattered, at the end."""
-    model = aqf.Drcm4(u_star=36.0)
+    model = aqf.Drcm4(u_star=U_STAR)
     z = aqf.simulate(model, THETA_TRUE, 144, seed=SEED_DAY + 1)
     rng = np.random.default_rng(3)
     gaps = np.zeros(z.size, dtype=bool)

@@ -10,15 +10,15 @@ from aqf.errors import InputError, ParameterDomainError
 from aqf.identify import FitResult, fisher_information
 from aqf.functional import prepare, run_filter, loglikelihood
 
-THETA = np.array([0.01, 0.3])
+from constants import THETA0, THETA_TRUE, U_STAR
 
 
-def day(seed: int, n: int = 288) -> np.ndarray:
-    return aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, n, seed=seed)
+def simulated_day(seed: int, n: int = 288) -> np.ndarray:
+    return aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, n, seed=seed)
 
 
 def relerr(theta) -> float:
-    return float(np.linalg.norm(np.asarray(theta) - THETA) / np.linalg.norm(THETA))
+    return float(np.linalg.norm(np.asarray(theta) - THETA_TRUE) / np.linalg.norm(THETA_TRUE))
 
 
 @pytest.mark.parametrize("method", ["aqf", "mle"])
@@ -26,14 +26,14 @@ def test_auto_prior_fits_converge_from_paper_theta0(method):
     model = aqf.Drcm4()  # prior "auto": no u*, no phase
     errs = []
     for seed in range(6):
-        fit = aqf.identify(model, day(seed), (1e-4, 1e-4), method=method)
+        fit = aqf.identify(model, simulated_day(seed), THETA0, method=method)
         assert isinstance(fit, FitResult)
         assert fit.converged, fit.message
         assert not any(fit.on_bound)
         assert np.all(np.isfinite(fit.std_errors)) and np.all(fit.std_errors > 0)
         assert fit.n_evaluations >= fit.n_search_evaluations > 0
         assert fit.n_evaluations < 80
-        np.testing.assert_array_equal(fit.theta0, [1e-4, 1e-4])
+        np.testing.assert_array_equal(fit.theta0, THETA0)
         errs.append(relerr(fit.theta))
     assert np.median(errs) < 0.3
     assert max(errs) < 0.7
@@ -41,17 +41,17 @@ def test_auto_prior_fits_converge_from_paper_theta0(method):
 
 def test_scoring_escapes_sigma_zero_without_search():
     # sigma -> 0 is a critical point of the likelihood; Fisher scoring is scale-free
-    fit = aqf.identify(aqf.Drcm4(), day(3), (1e-4, 1e-4), method="mle", search=None)
+    fit = aqf.identify(aqf.Drcm4(), simulated_day(3), THETA0, method="mle", search=None)
     assert fit.converged and fit.search is None and fit.n_search_evaluations == 0
-    np.testing.assert_array_equal(fit.start, [1e-4, 1e-4])
+    np.testing.assert_array_equal(fit.start, THETA0)
     assert relerr(fit.theta) < 0.5
 
 
 def test_search_never_worse_than_theta0_start():
-    z = day(2)
+    z = simulated_day(2)
     for method in ("aqf", "mle"):
-        a = aqf.identify(aqf.Drcm4(u_star=36.0), z, method=method, search=None)
-        b = aqf.identify(aqf.Drcm4(u_star=36.0), z, method=method, search="grid")
+        a = aqf.identify(aqf.Drcm4(u_star=U_STAR), z, method=method, search=None)
+        b = aqf.identify(aqf.Drcm4(u_star=U_STAR), z, method=method, search="grid")
         assert b.objective <= a.objective + 1e-9 * abs(a.objective)
 
 
@@ -59,7 +59,7 @@ def test_search_never_worse_than_theta0_start():
     "method,optimizers", [("aqf", ("least_squares", "lbfgsb", "gradient")), ("mle", ("scoring", "lbfgsb", "gradient"))]
 )
 def test_optimizers_agree_on_an_easy_case(method, optimizers):
-    z = day(5, 2 * 288)  # two days: a well-defined minimum
+    z = simulated_day(5, 2 * 288)  # two days: a well-defined minimum
     fits = [aqf.identify(aqf.Drcm4(), z, method=method, optimizer=o, max_evaluations=400) for o in optimizers]
     for f in fits:
         assert f.converged, (f.optimizer, f.message)
@@ -71,7 +71,7 @@ def test_optimizers_agree_on_an_easy_case(method, optimizers):
 
 
 def test_on_bound_flag():
-    z = day(1)
+    z = simulated_day(1)
     fit = aqf.identify(aqf.Drcm4(), z, method="aqf", bounds=[[1e-6, 1.0], [1e-6, 0.1]])
     assert fit.on_bound == (False, True)
     assert fit.theta[1] == pytest.approx(0.1, rel=1e-6)
@@ -84,7 +84,7 @@ def test_std_errors_roughly_calibrated():
     for method in ("aqf", "mle"):
         th, se = [], []
         for seed in range(100, 124):
-            f = aqf.identify(aqf.Drcm4(), day(seed), method=method)
+            f = aqf.identify(aqf.Drcm4(), simulated_day(seed), method=method)
             th.append(f.theta)
             se.append(f.std_errors)
         th, se = np.array(th), np.array(se)
@@ -94,9 +94,9 @@ def test_std_errors_roughly_calibrated():
 
 
 def test_fisher_information_is_psd_and_matches_gradient_scale():
-    z = day(0)
+    z = simulated_day(0)
     problem = prepare(aqf.Drcm4(), z)
-    _, run = run_filter(problem, THETA)
+    _, run = run_filter(problem, THETA_TRUE)
     info = fisher_information(run)
     assert info.shape == (2, 2)
     np.testing.assert_allclose(info, info.T)
@@ -106,14 +106,14 @@ def test_fisher_information_is_psd_and_matches_gradient_scale():
     H = np.empty((2, 2))
     for i in range(2):
         e = np.zeros(2)
-        e[i] = h * THETA[i]
-        H[:, i] = -(loglikelihood(problem, THETA + e).gradient - loglikelihood(problem, THETA - e).gradient) / (2 * e[i])
+        e[i] = h * THETA_TRUE[i]
+        H[:, i] = -(loglikelihood(problem, THETA_TRUE + e).gradient - loglikelihood(problem, THETA_TRUE - e).gradient) / (2 * e[i])
     assert np.all(np.diag(info) / np.diag(H) > 1 / 3) and np.all(np.diag(info) / np.diag(H) < 3)
 
 
 def test_callback_sees_every_full_evaluation():
     seen = []
-    fit = aqf.identify(aqf.Drcm4(), day(0), callback=lambda th, v: seen.append((th.copy(), v)))
+    fit = aqf.identify(aqf.Drcm4(), simulated_day(0), callback=lambda th, v: seen.append((th.copy(), v)))
     assert 0 < len(seen) <= fit.n_evaluations - fit.n_search_evaluations
     assert all(np.isfinite(v) for _, v in seen)
 
@@ -138,15 +138,15 @@ def test_callback_sees_every_full_evaluation():
 )
 def test_error_hierarchy(kwargs, exc, field):
     kwargs = dict(kwargs)
-    theta0 = kwargs.pop("theta0", (1e-4, 1e-4))
+    theta0 = kwargs.pop("theta0", THETA0)
     with pytest.raises(exc) as info:
-        aqf.identify(aqf.Drcm4(), day(0, 64), theta0, **kwargs)
+        aqf.identify(aqf.Drcm4(), simulated_day(0, 64), theta0, **kwargs)
     assert isinstance(info.value, ValueError)
     assert info.value.field == field
 
 
 def test_missing_samples_are_tolerated():
-    z = day(4).copy()
+    z = simulated_day(4).copy()
     z[40:60] = np.nan
     z[200] = np.nan
     for method in ("aqf", "mle"):
@@ -156,16 +156,16 @@ def test_missing_samples_are_tolerated():
 
 @pytest.mark.parametrize("method", ["aqf", "mle"])
 def test_lbfgsb_stuck_at_theta0_is_not_reported_converged(method):
-    # at (1e-4, 1e-4) the gradient is O(sigma^2) in log(theta): L-BFGS-B's gtol stops at once;
+    # at THETA0 the gradient is O(sigma^2) in log(theta): L-BFGS-B's gtol stops at once;
     # the scale-free stationarity check must refuse to call that converged
-    fit = aqf.identify(aqf.Drcm4(), day(0), (1e-4, 1e-4), method=method, optimizer="lbfgsb", search=None)
+    fit = aqf.identify(aqf.Drcm4(), simulated_day(0), THETA0, method=method, optimizer="lbfgsb", search=None)
     if np.allclose(fit.theta, 1e-4, rtol=1e-2):
         assert not fit.converged and "not stationary" in fit.message
 
 
 def test_aqf_scale_fallback_when_the_gain_saturates():
     # sigma^2 >> R: the AQF is flat in sigma and runs to the bound without the fallback
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), (0.05, 0.5), 288, seed=3)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), (0.05, 0.5), 288, seed=3)
     raw = aqf.identify(aqf.Drcm4(), z, scale_fallback=False)
     fit = aqf.identify(aqf.Drcm4(), z)
     truth = np.array([0.05, 0.5])
@@ -175,4 +175,4 @@ def test_aqf_scale_fallback_when_the_gain_saturates():
     assert np.linalg.norm(fit.theta - truth) / np.linalg.norm(truth) < 0.35
     assert np.all(np.isfinite(fit.std_errors))
     # the paper's setting does not trigger it
-    assert not aqf.identify(aqf.Drcm4(), day(0)).scale_calibrated
+    assert not aqf.identify(aqf.Drcm4(), simulated_day(0)).scale_calibrated

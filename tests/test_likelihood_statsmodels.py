@@ -17,17 +17,8 @@ from aqf.kalman import kalman_predictor
 from reference.sm_drcm4 import Drcm4StateSpace
 from reference.systems import rel_err, richardson
 from tolerances import RTOL_FD, RTOL_FILTER_VS_KF, RTOL_LOGLIK_STATSMODELS
+from constants import THETA0, THETA_TRUE
 
-THETA_TRUE = np.array([0.01, 0.3])
-THETA0 = np.array([1e-4, 1e-4])
-SEED_DAY = 20260101
-
-
-@pytest.fixture(scope="module")
-def day():
-    model = aqf.Drcm4(u_star=36.0)
-    z = aqf.simulate(model, THETA_TRUE, 288, seed=SEED_DAY)
-    return aqf.prepare(model, z)
 
 
 def _sm_loglike(problem, theta):

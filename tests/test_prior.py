@@ -15,8 +15,9 @@ from aqf.models.prior import (
     search_candidates,
 )
 
+from constants import THETA_TRUE, U_STAR
+
 TAU, PERIOD, R = 5.0, 1440.0, 0.125**2
-THETA = np.array([0.01, 0.3])
 
 
 def test_cosinor_recovers_a_noiseless_cosine_with_gaps():
@@ -30,7 +31,7 @@ def test_cosinor_recovers_a_noiseless_cosine_with_gaps():
 
 
 def test_auto_prior_maps_the_cosinor_to_the_rotation_pair():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=0)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=0)
     (M, a, b), _, _ = cosinor_fit(z, TAU, PERIOD)
     x0bar, Pi0 = auto_prior(z, tau=TAU, period=PERIOD, R=R)
     assert x0bar[0] + x0bar[1] == pytest.approx(a)
@@ -45,7 +46,7 @@ def test_auto_prior_maps_the_cosinor_to_the_rotation_pair():
 
 
 def test_prior_for_each_purpose():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=1)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=1)
     auto = aqf.Drcm4()
     assert auto.prior == "auto" and auto.stationary_deviation
     r = auto.prior_for("aqf", z)
@@ -57,7 +58,7 @@ def test_prior_for_each_purpose():
     assert lp.Pi0[3, 3] > r.Pi0[3, 3]
     np.testing.assert_allclose(ep.Pi0, np.diag([1.0, 1.0, 1.0, 4.0]))  # Pi0[2, 2] follows sigma^2
     assert r.prior_for("likelihood", z) is r  # a resolved prior stays as it is
-    paper = aqf.Drcm4(u_star=36.0)
+    paper = aqf.Drcm4(u_star=U_STAR)
     for purpose in ("likelihood", "estimate"):
         np.testing.assert_allclose(paper.prior_for(purpose, z).Pi0, paper.prior_for("aqf", z).Pi0)
     np.testing.assert_allclose(paper.prior_for("aqf", z).x0bar, [0.5, -0.5, 0.0, 36.0])
@@ -67,9 +68,9 @@ def test_prior_for_each_purpose():
 
 
 def test_moment_theta_is_a_sensible_start():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288 * 20, seed=7)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288 * 20, seed=7)
     th = moment_theta(z, tau=TAU, period=PERIOD, R=R)
-    np.testing.assert_allclose(th, THETA, rtol=0.35)
+    np.testing.assert_allclose(th, THETA_TRUE, rtol=0.35)
     # one day and gaps: still positive and finite
     z1 = z[:288].copy()
     z1[10:40] = np.nan
@@ -81,7 +82,7 @@ def test_moment_theta_is_a_sensible_start():
 
 
 def test_search_candidates_are_inside_the_bounds():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=2)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=2)
     c = aqf.Drcm4().search_candidates(z)
     b = aqf.Drcm4().default_bounds()
     assert c.shape == (13, 2)
@@ -94,7 +95,7 @@ def test_search_candidates_are_inside_the_bounds():
 def test_auto_prior_makes_identification_invariant_to_level_and_phase(method):
     # the cosinor regressors span the deterministic part (x4 and the 24 h wave) exactly, so
     # with the "auto" prior the innovations do not depend on u* or the circadian phase
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=4)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=4)
     k = np.arange(z.size)
     ph = 2 * np.pi * TAU * k / PERIOD
     z2 = z + 1.3 + 0.4 * np.cos(ph + 1.1)

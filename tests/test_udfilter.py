@@ -18,9 +18,8 @@ from aqf._kernels import ud_filter_fast
 from aqf.kalman import kalman_predictor
 from reference.systems import random_family, rel_err, richardson, simulate_system, ud_covariances
 from tolerances import RTOL_FD, RTOL_FILTER_VS_KF
+from constants import THETA0, THETA_TRUE
 
-THETA_TRUE = np.array([0.01, 0.3])
-SEED_DAY = 20260101  # the seeded simulated day used throughout the numerical tests
 
 families = st.tuples(
     st.integers(min_value=1, max_value=5),  # n
@@ -74,13 +73,6 @@ def test_ud_sensitivities_vs_finite_differences_random(case):
         assert rel_err(run.dg[i], fd) < RTOL_FD
 
 
-@pytest.fixture(scope="module")
-def day():
-    model = aqf.Drcm4(u_star=36.0)
-    z = aqf.simulate(model, THETA_TRUE, 288, seed=SEED_DAY)
-    return aqf.prepare(model, z)
-
-
 def test_ud_filter_equals_kalman_drcm4(day):
     S = day.model.system(THETA_TRUE)
     run = aqf.ud_filter(S, day.z)
@@ -95,7 +87,7 @@ def test_ud_filter_equals_kalman_drcm4(day):
 
 def test_fast_kernel_equals_reference(day):
     """aqf._kernels.ud_filter_fast (what the AQF calls; may be compiled) == ud_filter."""
-    for theta in (THETA_TRUE, np.array([1e-4, 1e-4])):
+    for theta in (THETA_TRUE, THETA0):
         S = day.model.system(theta)
         ref = aqf.ud_filter(S, day.z)
         fast = ud_filter_fast(S, day.z, sensitivities=True)
@@ -130,7 +122,7 @@ def test_ud_filter_with_gaps_equals_kalman_drcm4(day):
     rng = np.random.default_rng(11)
     z = day.z[:144].copy()
     z[_gaps(z.shape[0], rng)] = np.nan
-    for theta in (THETA_TRUE, np.array([1e-4, 1e-4])):
+    for theta in (THETA_TRUE, THETA0):
         S = day.model.system(theta)
         run = aqf.ud_filter(S, z)
         kr = kalman_predictor(S, z)

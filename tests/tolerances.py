@@ -34,7 +34,7 @@ RTOL_FD_THETA0 = 1e-3
 RTOL_FD_PLAIN = 1e-5
 
 #: float64 result vs the 50-digit mpmath reference (tests/reference/mp_kalman.py) on the
-#: badly conditioned 4dDRCM at theta0 = (1e-4, 1e-4), cond(W) ~ 1e8 (brief of the issue).
+#: badly conditioned 4dDRCM at theta0 = (1e-4, 1e-4), cond(W) ~ 1e8.
 RTOL_EXTENDED = 1e-6
 
 #: Agreement of the mpmath reference with itself (sensitivity recursion vs mpmath central
@@ -42,6 +42,13 @@ RTOL_EXTENDED = 1e-6
 #: ~1e-35 / (h dJ) amplified by the recursion, measured 2e-25 at theta0): far below
 #: anything float64 can reach. Also used for closed forms checked in 50 digits.
 RTOL_MP_SELF = 1e-20
+
+#: Recovery of a simulated truth by an identification, in units of the fit's own standard
+#: error: |theta_hat - theta| <= Z_RECOVERY * SE per parameter. On the AR(1)+level model
+#: (tests/reference/ar1_level.py, theta = (0.05, 0.3), N = 1000, 60 seeds) the largest
+#: |z| was 2.7 (AQF) and 2.0 (MLE), with SD(z) 0.8-1.1; 4 SE leaves margin for the heavy
+#: AQF tail while a biased estimator (a wrong gradient, prior or sign) misses by far more.
+Z_RECOVERY = 4.0
 
 #: mp.dps of the extended-precision reference.
 MP_DPS = 50
