@@ -95,10 +95,10 @@ def _system(problem: Problem, theta) -> LqgSystem:
     return problem.model.system(theta)
 
 
-def _as_problem(model_or_problem, z) -> Problem:
+def _as_problem(model_or_problem, z, purpose: Purpose = "aqf") -> Problem:
     if isinstance(model_or_problem, Problem):
         return model_or_problem
-    return prepare(model_or_problem, z)
+    return prepare(model_or_problem, z, purpose=purpose)
 
 
 def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[LqgSystem, UDFilterRun]:
@@ -249,7 +249,10 @@ def loglikelihood_from_run(run: UDFilterRun) -> LogLikelihood:
 
 
 def loglikelihood(model, theta, z=None, *, gradient: bool = True) -> LogLikelihood:
-    """Prediction-error (Gaussian) log-likelihood of the series and its gradient (method "mle")."""
-    problem = _as_problem(model, z)
+    """Prediction-error (Gaussian) log-likelihood of the series and its gradient (method "mle").
+
+    A model's prior is resolved on ``z`` for the purpose "likelihood", as in :func:`aqf.identify`.
+    """
+    problem = _as_problem(model, z, purpose="likelihood")
     _, run = run_filter(problem, theta, sensitivities=gradient)
     return loglikelihood_from_run(run)

@@ -5,7 +5,7 @@ A model family (``aqf.models.drcm4`` is one) is anything that satisfies
 eq. 1 at theta together with their partial derivatives, which is all that the filters
 (Algorithms 1-2), the AQF and the identification need, and it says which parts of the
 state :func:`aqf.estimate` reports. Another family is a new module implementing the
-protocol (``tests/models/ar1_level.py`` is a second, small one).
+protocol (``tests/reference/ar1_level.py`` is a second, small one).
 """
 
 from __future__ import annotations

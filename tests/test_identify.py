@@ -176,3 +176,23 @@ def test_aqf_scale_fallback_when_the_gain_saturates():
     assert np.all(np.isfinite(fit.std_errors))
     # the paper's setting does not trigger it
     assert not aqf.identify(aqf.Drcm4(), simulated_day(0)).scale_calibrated
+
+
+def test_every_optimizer_a_method_allows_is_in_the_table():
+    from aqf.optimizers import LOCAL_OPTIMIZERS
+    from aqf.options import OPTIMIZERS
+
+    assert set(LOCAL_OPTIMIZERS) == {name for names in OPTIMIZERS.values() for name in names}
+
+
+def test_objective_counts_every_pass_and_memoises_the_last():
+    from aqf.objective import Evaluation, Objective
+
+    obj = Objective(prepare(aqf.Drcm4(), simulated_day(0)), "aqf", 0)
+    u = np.log(THETA_TRUE)
+    ev = obj.evaluate(u)
+    assert isinstance(ev, Evaluation) and ev.residuals is not None and ev.info_theta is None
+    assert obj.evaluate(u.copy()) is ev and obj.n_evaluations == 1
+    obj.value_only(u)
+    assert obj.n_evaluations == 2 and obj.n_value_evaluations == 1
+    np.testing.assert_allclose(obj.grad_u(u), ev.grad_theta * THETA_TRUE)

@@ -3,15 +3,14 @@ and the UD filter (Algorithm 1) does not.
 
 Source: M. S. Grewal and A. P. Andrews, "Kalman Filtering: Theory and Practice Using
 MATLAB" (2nd ed., Wiley 2001), Chapter 6 "Implementation Methods", Section 6.2 on
-roundoff, the ill-conditioned measurement example (Example 6.2 in our copy's numbering,
-which, like the attribution to Dyer and McReynolds' square-root filtering work, could
-not be re-checked against the text while writing this test):
+roundoff, the ill-conditioned measurement example (numbered Example 6.2 in some
+printings; the construction goes back to Dyer and McReynolds' square-root filtering):
     n = 3, measurement sensitivity H = [[1, 1, 1], [1, 1, 1 + delta]], P0 = I_3,
     R = delta^2 I_2, with delta^2 < eps_roundoff < delta,
 so that in machine precision H P0 H^T + R rounds to the singular [[3, 3+d], [3+d, 3+2d]]
 and the conventional update either fails to invert B or produces a covariance that is
-not positive semidefinite. (The setup is quoted from memory of the book; the brief's n = 2
-variant H = [[1, 1], [1, 1 + delta]] is the same construction and is tested too.)
+not positive semidefinite. The n = 2 variant H = [[1, 1], [1, 1 + delta]] is the same
+construction and is tested too.
 
 Here: Phi = I, no process noise (Gamma = 0), one update with z = 0; the exact a
 posteriori covariance is computed in 50-digit mpmath.

@@ -67,6 +67,12 @@ def test_prior_for_each_purpose():
     assert diffuse.x0bar[:3].tolist() == [0.0, 0.0, 0.0] and abs(diffuse.x0bar[3] - 36.0) < 1.0
 
 
+def test_prior_for_an_unknown_purpose_names_the_field():
+    with pytest.raises(aqf.InputError) as info:
+        aqf.Drcm4().prior_for("smooth", np.zeros(8))
+    assert info.value.field == "purpose"
+
+
 def test_moment_theta_is_a_sensible_start():
     z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288 * 20, seed=7)
     th = moment_theta(z, tau=TAU, period=PERIOD, R=R)

@@ -30,6 +30,12 @@ _DIFFUSE_PI0 = np.diag([1.0, 1.0, 1.0, 4.0])
 _LEVEL_WINDOW_MIN = 60.0
 
 
+def _weights(*w: float) -> np.ndarray:
+    arr = np.array(w)
+    arr.setflags(write=False)
+    return arr
+
+
 @dataclass(frozen=True)
 class Drcm4:
     """4dDRCM: the parametrised LQG model of eq. 3-5.
@@ -81,9 +87,9 @@ class Drcm4:
     scale_parameter = 1
     #: daily mean x4, circadian wave x1 + x2, deviation x3
     readout = StateReadout(
-        daily_mean=np.array([0.0, 0.0, 0.0, 1.0]),
-        circadian=np.array([1.0, 1.0, 0.0, 0.0]),
-        deviation=np.array([0.0, 0.0, 1.0, 0.0]),
+        daily_mean=_weights(0.0, 0.0, 0.0, 1.0),
+        circadian=_weights(1.0, 1.0, 0.0, 0.0),
+        deviation=_weights(0.0, 0.0, 1.0, 0.0),
     )
 
     def __post_init__(self) -> None:

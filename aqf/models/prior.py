@@ -1,5 +1,7 @@
 """Empirical initial conditions for the 4dDRCM filter from the series alone (prior "auto").
 
+Specific to :class:`aqf.models.drcm4.Drcm4`; another family brings its own.
+
 A real series comes with neither the daily mean u* nor the circadian phase. The "auto"
 prior fits a least-squares cosinor z[k] ~ M + a cos(omega tau k) + b sin(omega tau k)
 to the measured samples and maps it to the state at the first sample:
@@ -9,8 +11,8 @@ serial correlation of x3 (FILTER_INFLATION = 25, floors (0.05 C)^2), and sigma^2
 stationary variance of x3) for x3. The likelihood (method "mle") uses the same mean with
 a 4x wider inflation (LIKELIHOOD_INFLATION = 100), because the prior comes from the very
 data the likelihood scores; :func:`aqf.estimate` keeps the mean with the diffuse
-covariance diag(1, 1, sigma^2, 4) (``Drcm4.estimation_prior``), so that its daily-mean
-std is honest. docs/accuracy.md has the Monte Carlo behind each choice.
+covariance diag(1, 1, sigma^2, 4) (``Drcm4.prior_for("estimate", z)``), so that its
+daily-mean std is honest. docs/accuracy.md has the Monte Carlo behind each choice.
 
 :func:`moment_theta` and :func:`search_candidates` give :func:`aqf.identify` its
 deterministic, data-derived starting candidates (the search before the local optimizer).
