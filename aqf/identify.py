@@ -1,6 +1,6 @@
 """Parameter identification (Algorithm 3): minimise the AQF, or maximise the likelihood.
 
-The search runs in u = log(theta): both parameters are positive scales spanning orders of
+The search runs in u = log(theta): the parameters are positive scales spanning orders of
 magnitude (the paper starts from theta0 = (1e-4, 1e-4) for a truth near (0.01, 0.3)), and
 the chain rule dJ/du = theta * dJ/dtheta keeps the Algorithm-2 gradient exact.
 
@@ -14,10 +14,18 @@ objective is therefore evaluated (values only, about a third of a full pass each
 theta0 and at a small deterministic set of candidates that the model derives from the
 data (``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
 residuals and a 4 x 3 log-grid scaled by them); the local optimizer starts from the best
-of these.
-theta0 is always among the candidates, so the result is never worse (in the objective)
+of these. theta0 is always among the candidates, so the result is never worse (in the objective)
 than a plain local search started at theta0 would be at its start. ``search=None``
 gives the plain local search from theta0 (the paper's Algorithm 3 verbatim).
+
+Steps
+-----
+:func:`identify` validates the options (:func:`aqf.options.check_fit_options`), prepares
+the series with the method's prior, picks the start (:func:`_search_start`), runs the
+local optimizer, checks that its stop is stationary (:func:`_check_stationary`), computes
+the covariance (:func:`aqf.covariance.estimate_covariance`), applies the AQF scale
+fallback when the scale is not identified (:func:`_scale_fallback`) and assembles the
+:class:`FitResult`. :class:`aqf.objective.Objective` makes and counts every filter pass.
 
 Optimizers
 ----------
