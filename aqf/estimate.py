@@ -25,6 +25,7 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
+from .udfilter import UDFilterRun
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
 
@@ -154,7 +155,7 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
     )
 
 
-def _filtered(z: np.ndarray, h: np.ndarray, run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _filtered(z: np.ndarray, h: np.ndarray, run: UDFilterRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """x[t|t], P[t|t] and r[t] / sqrt(B[t]) of a one-output pass (h the row of H).
 
     With one output U_B = 1, so G = P h^T and the update is a rank-one correction,

@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
-from ..lqg import LqgSystem, Purpose, Rhythm, StateReadout, check_theta
+from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout, check_theta
 from ..ud import ud_factor
 from .prior import LIKELIHOOD_INFLATION, auto_prior, search_candidates
 
@@ -183,8 +183,8 @@ class Drcm4:
 
         A model whose prior is already explicit is returned unchanged.
         """
-        if purpose not in ("aqf", "likelihood", "estimate"):
-            raise InputError(f'purpose must be "aqf", "likelihood" or "estimate", got {purpose!r}', field="purpose")
+        if purpose not in PURPOSES:
+            raise InputError(f"purpose must be one of {PURPOSES}, got {purpose!r}", field="purpose")
         if self.prior == "explicit":
             return self
         z = np.asarray(z, dtype=float).reshape(-1)
