@@ -21,7 +21,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from .errors import SeriesTooShortError
-from .lqg import LqgSystem, ParametrisedModel, check_series, check_theta
+from .lqg import LqgSystem, ParametrisedModel, Purpose, check_series, check_theta
 from .observability import (
     ObservabilityStructure,
     check_nonsingular,
@@ -64,11 +64,17 @@ def min_samples(model: ParametrisedModel) -> int:
     return int(model.min_samples())
 
 
-def prepare(model: ParametrisedModel, z: Sequence[float] | np.ndarray, *, field: str = "z") -> Problem:
-    """Validate the series, resolve the model's prior on it and fix the AQF structure."""
+def prepare(
+    model: ParametrisedModel, z: Sequence[float] | np.ndarray, *, purpose: Purpose = "aqf", field: str = "z"
+) -> Problem:
+    """Validate the series, resolve the model's prior on it for ``purpose`` and fix the AQF structure.
+
+    ``purpose`` is what the filter passes serve: "aqf" (the functional and the filter),
+    "likelihood" (method "mle") or "estimate" (see :meth:`ParametrisedModel.prior_for`).
+    """
     m = 1 if model.observability_indices is None else len(model.observability_indices)
     z2 = check_series(z, m, min_samples(model), field=field)
-    resolved = model.resolve_prior(z2[:, 0] if m == 1 else z2)
+    resolved = model.prior_for(purpose, z2)
     indices = resolved.observability_indices
     if indices is None:
         theta_mid = np.sqrt(np.prod(resolved.default_bounds(), axis=1))
@@ -89,10 +95,10 @@ def _system(problem: Problem, theta) -> LqgSystem:
     return problem.model.system(theta)
 
 
-def _as_problem(model_or_problem, z) -> Problem:
+def _as_problem(model_or_problem, z, purpose: Purpose = "aqf") -> Problem:
     if isinstance(model_or_problem, Problem):
         return model_or_problem
-    return prepare(model_or_problem, z)
+    return prepare(model_or_problem, z, purpose=purpose)
 
 
 def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[LqgSystem, UDFilterRun]:
@@ -243,7 +249,10 @@ def loglikelihood_from_run(run: UDFilterRun) -> LogLikelihood:
 
 
 def loglikelihood(model, theta, z=None, *, gradient: bool = True) -> LogLikelihood:
-    """Prediction-error (Gaussian) log-likelihood of the series and its gradient (method "mle")."""
-    problem = _as_problem(model, z)
+    """Prediction-error (Gaussian) log-likelihood of the series and its gradient (method "mle").
+
+    A model's prior is resolved on ``z`` for the purpose "likelihood", as in :func:`aqf.identify`.
+    """
+    problem = _as_problem(model, z, purpose="likelihood")
     _, run = run_filter(problem, theta, sensitivities=gradient)
     return loglikelihood_from_run(run)

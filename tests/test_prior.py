@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import aqf
-from aqf.prior import (
+from aqf.models.prior import (
     FILTER_INFLATION,
     LIKELIHOOD_INFLATION,
     auto_prior,
@@ -15,8 +15,9 @@ from aqf.prior import (
     search_candidates,
 )
 
+from constants import THETA_TRUE, U_STAR
+
 TAU, PERIOD, R = 5.0, 1440.0, 0.125**2
-THETA = np.array([0.01, 0.3])
 
 
 def test_cosinor_recovers_a_noiseless_cosine_with_gaps():
@@ -30,7 +31,7 @@ def test_cosinor_recovers_a_noiseless_cosine_with_gaps():
 
 
 def test_auto_prior_maps_the_cosinor_to_the_rotation_pair():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=0)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=0)
     (M, a, b), _, _ = cosinor_fit(z, TAU, PERIOD)
     x0bar, Pi0 = auto_prior(z, tau=TAU, period=PERIOD, R=R)
     assert x0bar[0] + x0bar[1] == pytest.approx(a)
@@ -44,27 +45,38 @@ def test_auto_prior_maps_the_cosinor_to_the_rotation_pair():
     assert np.all(np.diag(Pi_l) >= np.diag(Pi0)) and Pi_l[3, 3] > Pi0[3, 3]
 
 
-def test_resolve_prior_and_likelihood_prior():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=1)
+def test_prior_for_each_purpose():
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=1)
     auto = aqf.Drcm4()
     assert auto.prior == "auto" and auto.stationary_deviation
-    r = auto.resolve_prior(z)
-    lp = auto.likelihood_prior(z)
-    assert r.prior == lp.prior == "explicit" and lp.stationary_deviation
+    r = auto.prior_for("aqf", z)
+    lp = auto.prior_for("likelihood", z)
+    ep = auto.prior_for("estimate", z)
+    assert r.prior == lp.prior == ep.prior == "explicit" and lp.stationary_deviation and ep.stationary_deviation
     np.testing.assert_allclose(lp.x0bar, r.x0bar)
+    np.testing.assert_allclose(ep.x0bar, r.x0bar)
     assert lp.Pi0[3, 3] > r.Pi0[3, 3]
-    paper = aqf.Drcm4(u_star=36.0)
-    np.testing.assert_allclose(paper.likelihood_prior(z).Pi0, paper.resolve_prior(z).Pi0)
-    np.testing.assert_allclose(paper.resolve_prior(z).x0bar, [0.5, -0.5, 0.0, 36.0])
-    diffuse = aqf.Drcm4(prior="diffuse").resolve_prior(z)
+    np.testing.assert_allclose(ep.Pi0, np.diag([1.0, 1.0, 1.0, 4.0]))  # Pi0[2, 2] follows sigma^2
+    assert r.prior_for("likelihood", z) is r  # a resolved prior stays as it is
+    paper = aqf.Drcm4(u_star=U_STAR)
+    for purpose in ("likelihood", "estimate"):
+        np.testing.assert_allclose(paper.prior_for(purpose, z).Pi0, paper.prior_for("aqf", z).Pi0)
+    np.testing.assert_allclose(paper.prior_for("aqf", z).x0bar, [0.5, -0.5, 0.0, 36.0])
+    diffuse = aqf.Drcm4(prior="diffuse").prior_for("aqf", z)
     np.testing.assert_allclose(diffuse.Pi0, np.diag([1.0, 1.0, 1.0, 4.0]))
     assert diffuse.x0bar[:3].tolist() == [0.0, 0.0, 0.0] and abs(diffuse.x0bar[3] - 36.0) < 1.0
 
 
+def test_prior_for_an_unknown_purpose_names_the_field():
+    with pytest.raises(aqf.InputError) as info:
+        aqf.Drcm4().prior_for("smooth", np.zeros(8))
+    assert info.value.field == "purpose"
+
+
 def test_moment_theta_is_a_sensible_start():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288 * 20, seed=7)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288 * 20, seed=7)
     th = moment_theta(z, tau=TAU, period=PERIOD, R=R)
-    np.testing.assert_allclose(th, THETA, rtol=0.35)
+    np.testing.assert_allclose(th, THETA_TRUE, rtol=0.35)
     # one day and gaps: still positive and finite
     z1 = z[:288].copy()
     z1[10:40] = np.nan
@@ -76,7 +88,7 @@ def test_moment_theta_is_a_sensible_start():
 
 
 def test_search_candidates_are_inside_the_bounds():
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=2)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=2)
     c = aqf.Drcm4().search_candidates(z)
     b = aqf.Drcm4().default_bounds()
     assert c.shape == (13, 2)
@@ -89,7 +101,7 @@ def test_search_candidates_are_inside_the_bounds():
 def test_auto_prior_makes_identification_invariant_to_level_and_phase(method):
     # the cosinor regressors span the deterministic part (x4 and the 24 h wave) exactly, so
     # with the "auto" prior the innovations do not depend on u* or the circadian phase
-    z = aqf.simulate(aqf.Drcm4(u_star=36.0), THETA, 288, seed=4)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=4)
     k = np.arange(z.size)
     ph = 2 * np.pi * TAU * k / PERIOD
     z2 = z + 1.3 + 0.4 * np.cos(ph + 1.1)
