@@ -32,7 +32,7 @@ from .lqg import LqgSystem, ParametrisedModel
 from .models import Drcm4
 from .simulate import simulate
 from .udfilter import ud_filter
-from ._kernels import warmup
+from .warmup import warmup
 from .batch import identify_many
 
 __all__ = [

@@ -1,10 +1,19 @@
 """Compiled kernels of the adaptive UD filter (Algorithms 1 + 2) and of the AQF assembly.
 
-``ud_filter_fast(system, z, sensitivities=True)`` returns the same :class:`UDFilterRun`
-as the readable numpy reference :func:`aqf.udfilter.ud_filter`, computed by numba
-kernels (``@njit(cache=True)``): the UD factorisations of Pi0, Q, R and their
-derivatives, one MWGS array step per sample (eq. 12) and its derivative (Algorithm 2),
-all in one compiled call with no allocation inside the time loop.
+Each kernel mirrors a numpy reference that stays beside its algorithm, with the same
+contract:
+
+- :func:`ud_filter_fast` mirrors :func:`aqf.udfilter.ud_filter` (the same
+  :class:`UDFilterRun`): the UD factorisations of Pi0, Q, R and their derivatives, one
+  MWGS array step per sample (eq. 12) and its derivative (Algorithm 2), all in one
+  compiled call (``@njit(cache=True)``) with no allocation inside the time loop;
+- :func:`window_residuals` mirrors :func:`aqf.functional.window_residuals_reference`
+  (eq. 15, 18, 21).
+
+Which of the two runs is chosen in one place, :mod:`aqf.backend` (the kernels by
+default, the reference under ``aqf.backend.use_reference()``), read by
+:func:`aqf.functional.run_filter` and :func:`aqf.functional.residuals_from_run`.
+``tests/test_kernels.py`` holds every kernel to its reference.
 
 What the kernel covers: any n, m, q, p, with every sample either fully measured or
 fully missing (always the case for m = 1). A multi-output series with *partially*
@@ -18,9 +27,9 @@ constant loop bounds (1.8x faster), every other size the generic ``_filter_kerne
 Compilation happens once per machine: ``cache=True`` stores the machine code in
 ``$NUMBA_CACHE_DIR`` if set, else next to this file in ``__pycache__``, else (read-only
 package directory) in numba's user-wide cache ``~/.cache/numba``, else in a per-user
-directory under the temp dir (:func:`_ensure_cache_dir`). Call :func:`warmup` when a
-worker starts so that no request pays the compile or cache-load latency
-(docs/performance.md quotes both).
+directory under the temp dir (:func:`_ensure_cache_dir`). Call :func:`aqf.warmup`
+(in ``aqf/warmup.py``) when a worker starts so that no request pays the compile or
+cache-load latency (docs/performance.md quotes both).
 """
 
 from __future__ import annotations
@@ -28,7 +37,6 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-import time
 
 import numpy as np
 
@@ -71,7 +79,7 @@ from numba import njit  # noqa: E402
 
 from .udfilter import UDFilterRun, ud_filter
 
-__all__ = ["ud_filter_fast", "window_residuals", "warmup", "kernel_covers"]
+__all__ = ["ud_filter_fast", "window_residuals", "kernel_covers"]
 
 # Kernel status codes (anything but OK re-runs the reference, which raises the right error).
 _OK = 0
@@ -167,7 +175,7 @@ def _filter_core(
     n, m, q, p,
     Phi, Gamma, H, Q, R, x0bar, Pi0,
     dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-    z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+    z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
 ):
     """One pass; the sizes are arguments so that a wrapper with constant sizes gets a
     specialised (unrolled) copy after inlining."""
@@ -284,10 +292,10 @@ def _filter_core(
     for t in range(N + 1):
         # store U_P[t], D_P[t], g[t] = U D zhat and dg[t] (eq. 13, 21)
         for r in range(n):
-            d_all[t, r] = d[r]
+            D_P_all[t, r] = d[r]
             acc = 0.0
             for c in range(n):
-                U_all[t, r, c] = U[r, c]
+                U_P_all[t, r, c] = U[r, c]
                 acc += U[r, c] * d[c] * zhat[c]
             g[t, r] = acc
         for i in range(p):
@@ -454,23 +462,23 @@ def _filter_core(
         if mo:
             for c in range(m):
                 b_all[t, c] = -A[0, 1 + n + c]
-                dB_all[t, c] = dk[1 + n + c]
+                D_B_all[t, c] = dk[1 + n + c]
                 for e in range(m):
-                    UB_all[t, c, e] = A[1 + n + c, 1 + n + e]
+                    U_B_all[t, c, e] = A[1 + n + c, 1 + n + e]
             for i in range(p):
                 for c in range(m):
-                    db[i, t, c] = -dA[i, 0, 1 + n + c]
-                    ddB[i, t, c] = ddk[i, 1 + n + c]
+                    db_all[i, t, c] = -dA[i, 0, 1 + n + c]
+                    dD_B_all[i, t, c] = ddk[i, 1 + n + c]
         else:  # no innovation at a missing sample
             for c in range(m):
                 b_all[t, c] = np.nan
-                dB_all[t, c] = np.nan
+                D_B_all[t, c] = np.nan
                 for e in range(m):
-                    UB_all[t, c, e] = np.nan
+                    U_B_all[t, c, e] = np.nan
             for i in range(p):
                 for c in range(m):
-                    db[i, t, c] = np.nan
-                    ddB[i, t, c] = np.nan
+                    db_all[i, t, c] = np.nan
+                    dD_B_all[i, t, c] = np.nan
         for r in range(n):
             zhat[r] = A[0, 1 + r]
             d[r] = dk[1 + r]
@@ -488,40 +496,40 @@ def _filter_core(
 @njit(cache=True, nogil=True, error_model="numpy")
 def _filter_kernel(
     Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-    z, sens, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+    z, sens, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
 ):
     """Any sizes."""
     p = dPhi.shape[0] if sens else 0
     return _filter_core(
         Phi.shape[0], H.shape[0], Gamma.shape[1], p,
         Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-        z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+        z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
     )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _filter_kernel_4112(
     Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-    z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+    z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
 ):
     """n = 4, m = 1, q = 1, p = 2 with sensitivities (the 4dDRCM): constant sizes."""
     return _filter_core(
         4, 1, 1, 2,
         Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-        z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+        z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
     )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _filter_kernel_411(
     Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-    z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+    z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
 ):
     """n = 4, m = 1, q = 1 without sensitivities (the 4dDRCM): constant sizes."""
     return _filter_core(
         4, 1, 1, 0,
         Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-        z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB,
+        z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
     )
 
 
@@ -553,33 +561,33 @@ def ud_filter_fast(system, z, *, sensitivities: bool = True) -> UDFilterRun:
     n, q, p = S.n, S.q, S.p
     sens = bool(sensitivities and p > 0)
     g = np.empty((N + 1, n))
-    U_all = np.empty((N + 1, n, n))
-    d_all = np.empty((N + 1, n))
+    U_P_all = np.empty((N + 1, n, n))
+    D_P_all = np.empty((N + 1, n))
     b_all = np.empty((N, m))  # the kernel writes NaN at missing samples
-    dB_all = np.empty((N, m))
-    UB_all = np.empty((N, m, m))
+    D_B_all = np.empty((N, m))
+    U_B_all = np.empty((N, m, m))
     if sens:
         dg = np.empty((p, N + 1, n))
-        db = np.empty((p, N, m))
-        ddB = np.empty((p, N, m))
+        db_all = np.empty((p, N, m))
+        dD_B_all = np.empty((p, N, m))
     else:
         dg = np.empty((0, N + 1, n))
-        db = ddB = np.empty((0, N, m))
+        db_all = dD_B_all = np.empty((0, N, m))
     mats = (
         _f64(S.Phi), _f64(S.Gamma), _f64(S.H), _f64(S.Q), _f64(S.R), _f64(S.x0bar), _f64(S.Pi0),
         _f64(S.dPhi), _f64(S.dGamma), _f64(S.dH), _f64(S.dQ), _f64(S.dR), _f64(S.dx0bar), _f64(S.dPi0),
     )
     if n == 4 and m == 1 and q == 1 and (p == 2 or not sens):
         kern = _filter_kernel_4112 if sens else _filter_kernel_411
-        status = kern(*mats, z, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB)
+        status = kern(*mats, z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)
     else:
-        status = _filter_kernel(*mats, z, sens, g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB)
+        status = _filter_kernel(*mats, z, sens, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)
     if status != _OK:
         # the reference raises the matching error (not positive definite, non-finite input)
         return ud_filter(S, z, sensitivities=sensitivities)
     if not sens:
-        dg = db = ddB = None
-    return UDFilterRun(g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB)
+        dg = db_all = dD_B_all = None
+    return UDFilterRun(g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -607,7 +615,7 @@ def _window_residuals(z, rows_j, rows_k, g, dg, W, dW, burn_in, eps, deps):
     """eps[t, r] = z[t + k_r, j_r] - (W g[t])_r and deps = -(dW g + W dg) (eq. 15, 21).
 
     NaN where the window component is missing (or t < burn_in); returns the number of
-    components present. Same sums, in the same order, as aqf.functional.
+    components present. The formulas of aqf.functional.window_residuals_reference.
     """
     T, nr = eps.shape
     n = W.shape[1]
@@ -651,15 +659,16 @@ def _rows_arrays(rows):
     return out
 
 
-def window_residuals(z, rows, g, dg, W, burn_in=0, *, system=None):
-    """The AQF window residuals (eps (T, n_rows), deps (p, T, n_rows) or None, present).
+def window_residuals(z, structure, g, dg, W, burn_in=0, *, system=None):
+    """The AQF window residuals (eq. 15, 18, 21), compiled: ``(eps, deps, present)``.
 
-    ``rows`` are the (j, k) pairs of the observability structure (a tuple), ``g``
-    (>= T, n) and ``dg`` (p, >= T, n) come from the filter pass, T = N - s + 1. With
-    ``dg`` given, dW*/dtheta is computed here from ``system`` (the product rule of
-    aqf.observability).
+    The contract of :func:`aqf.functional.window_residuals_reference` (the numpy
+    reference, parameters and results there), the same sums in the same order: ``eps``
+    (T, n), ``deps`` (p, T, n) or None without ``dg``, ``present`` the number of finite
+    components of ``eps``; T = N - s + 1. With ``dg`` given, dW*/dtheta is computed here
+    from ``system`` (the product rule of :func:`aqf.observability.observability_matrix_derivative`).
     """
-    rows_j, rows_k, s = _rows_arrays(rows)
+    rows_j, rows_k, s = _rows_arrays(structure.rows)
     T = z.shape[0] - s + 1
     nr = rows_j.shape[0]
     W = np.ascontiguousarray(W, dtype=np.float64)
@@ -678,39 +687,3 @@ def window_residuals(z, rows, g, dg, W, burn_in=0, *, system=None):
         np.ascontiguousarray(g, dtype=np.float64), dg_in, W, dW_in, int(burn_in), eps, deps_out,
     )
     return eps, (None if dg is None else deps_out), int(present)
-
-
-# ---------------------------------------------------------------------------------------
-# Warm-up
-# ---------------------------------------------------------------------------------------
-def warmup(all_sizes: bool = False) -> float:
-    """Compile (first run on a machine) or load from the cache (later runs) the kernels.
-
-    Covers everything the 4dDRCM uses; ``all_sizes`` also the generic-size filter kernel
-    (other model families, ~10-20 s more on a cold cache). Returns the seconds it took.
-    Workers call this when they start so that no request pays the latency (see
-    docs/performance.md for cold-compile and cache-load times).
-    """
-    t0 = time.perf_counter()
-    from .models import Drcm4
-
-    model = Drcm4(prior="explicit", x0bar=np.array([0.5, -0.5, 0.0, 36.0]), Pi0=np.diag([0.5, 0.5, 1.0, 1.0]))
-    S = model.system(np.array([0.01, 0.3]))
-    z = np.full((12, 1), 36.0)
-    z[3] = np.nan
-    for sens in (True, False):
-        run = ud_filter_fast(S, z, sensitivities=sens)
-        W = np.ones((4, 4))
-        window_residuals(z, ((0, 0), (0, 1), (0, 2), (0, 3)), run.g, run.dg, W, 1, system=S)
-    if all_sizes:
-        from .lqg import LqgSystem
-
-        S3 = LqgSystem(
-            Phi=0.5 * np.eye(2), Gamma=np.eye(2), H=np.eye(2), Q=np.eye(2), R=np.eye(2),
-            x0bar=np.zeros(2), Pi0=np.eye(2), dPhi=np.zeros((1, 2, 2)), dGamma=np.zeros((1, 2, 2)),
-            dH=np.zeros((1, 2, 2)), dQ=np.zeros((1, 2, 2)), dR=np.zeros((1, 2, 2)),
-            dx0bar=np.zeros((1, 2)), dPi0=np.zeros((1, 2, 2)),
-        )
-        for sens in (True, False):
-            ud_filter_fast(S3, np.zeros((3, 2)), sensitivities=sens)
-    return time.perf_counter() - t0

@@ -38,7 +38,7 @@ def _limit_blas_threads() -> None:
 
 def _init_worker() -> None:
     _limit_blas_threads()
-    from ._kernels import warmup
+    from .warmup import warmup
 
     warmup()
 
@@ -115,7 +115,7 @@ def identify_many(
         if executor is not None:
             parts = list(executor.map(_fit_chunk, tasks))
         else:
-            from ._kernels import warmup
+            from .warmup import warmup
 
             warmup()  # compile or load once here, so that forked workers inherit the code
             if mp_context is None and "fork" in multiprocessing.get_all_start_methods():

@@ -18,14 +18,17 @@ def fisher_information(run) -> np.ndarray:
     """Expected information of the prediction-error likelihood from one adaptive-filter pass.
 
     Per measured component (whitened by U_B, so the sequential innovations are
-    independent): r~ = D b ~ N(0, D), so I_ij = sum [dD_i dD_j / (2 D^2) + dr_i dr_j / D]
-    with dr = dD b + D db (theta units, not normalised).
+    independent): r~ = D_B b ~ N(0, D_B), so
+    I_ij = sum [dD_B,i dD_B,j / (2 D_B^2) + dr~_i dr~_j / D_B] with dr~ = dD_B b + D_B db
+    (theta units, not normalised).
     """
     mask = np.isfinite(run.b)
-    b, D = run.b[mask], run.d_B[mask]
-    dD = np.stack([run.dd_B[i][mask] for i in range(run.db.shape[0])])
-    dr = dD * b + D * np.stack([run.db[i][mask] for i in range(run.db.shape[0])])
-    return 0.5 * (dD / D) @ (dD / D).T + (dr / np.sqrt(D)) @ (dr / np.sqrt(D)).T
+    b, D_B = run.b[mask], run.d_B[mask]
+    p = run.db.shape[0]
+    dD_B = np.stack([run.dd_B[i][mask] for i in range(p)])
+    db = np.stack([run.db[i][mask] for i in range(p)])
+    dr = dD_B * b + D_B * db  # derivative of the whitened innovation r~ = D_B b
+    return 0.5 * (dD_B / D_B) @ (dD_B / D_B).T + (dr / np.sqrt(D_B)) @ (dr / np.sqrt(D_B)).T
 
 
 def estimate_covariance(obj, method: str, theta: np.ndarray, cache: dict) -> np.ndarray:

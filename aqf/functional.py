@@ -20,6 +20,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from . import _kernels
+from .backend import uses_reference
 from .errors import SeriesTooShortError
 from .lqg import LqgSystem, ParametrisedModel, check_series, check_theta
 from .observability import (
@@ -45,11 +47,6 @@ __all__ = [
 ]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-
-#: Filter passes and window residuals by the compiled kernels (aqf._kernels); False runs
-#: the numpy reference (aqf.udfilter and the numpy assembly below), for tests.
-_USE_KERNELS = True
-
 
 class Problem(NamedTuple):
     """A model with its prior resolved for one series, and the series as (N, m)."""
@@ -96,13 +93,15 @@ def _as_problem(model_or_problem, z) -> Problem:
 
 
 def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[LqgSystem, UDFilterRun]:
-    """The adaptive UD filter (Algorithm 2) at theta over the problem's series."""
-    system = _system(problem, theta)
-    if not _USE_KERNELS:
-        return system, ud_filter(system, problem.z, sensitivities=sensitivities)
-    from ._kernels import ud_filter_fast
+    """The adaptive UD filter (Algorithm 2) at theta over the problem's series.
 
-    return system, ud_filter_fast(system, problem.z, sensitivities=sensitivities)
+    The one place a filter pass chooses its implementation (:mod:`aqf.backend`): the
+    compiled :func:`aqf._kernels.ud_filter_fast`, or the numpy reference
+    :func:`aqf.udfilter.ud_filter` under :func:`aqf.backend.use_reference`.
+    """
+    system = _system(problem, theta)
+    ud_filter_pass = ud_filter if uses_reference() else _kernels.ud_filter_fast
+    return system, ud_filter_pass(system, problem.z, sensitivities=sensitivities)
 
 
 class AqfResiduals(NamedTuple):
@@ -163,38 +162,75 @@ def aqf_residuals(
     return residuals_from_run(problem, system, run, burn_in=burn_in)
 
 
+def window_residuals_reference(z, structure, g, dg, W, burn_in=0, *, system=None):
+    """The AQF window residuals by numpy (eq. 15, 18, 21): ``(eps, deps, present)``.
+
+    ``eps[t, r] = z[t + k_r, j_r] - (W* g[t])_r`` and
+    ``deps[i, t] = -(dW*_i g[t] + W* dg_i[t])`` for the windows t = 0..T-1,
+    T = N - s + 1; NaN where the component's sample is missing or t < ``burn_in``.
+
+    Parameters
+    ----------
+    z : (N, m) array
+        Measurements, NaN for a missing one.
+    structure : ObservabilityStructure
+        The rows (j, k) of W* and the window length s.
+    g : (>= T, n) array
+        The filter's predictions g[t] (``UDFilterRun.g``).
+    dg : (p, >= T, n) array or None
+        Their derivatives (``UDFilterRun.dg``); None: no ``deps``.
+    W : (n, n) array
+        W* of ``system`` (:func:`aqf.observability.observability_matrix`).
+    burn_in : int
+        The first ``burn_in`` windows are left out (NaN).
+    system : LqgSystem
+        S(theta); with ``dg`` its Phi, H, dPhi, dH give dW*/dtheta (product rule).
+
+    Returns
+    -------
+    eps : (T, n) array
+    deps : (p, T, n) array or None
+    present : int
+        The number of finite components of ``eps``.
+
+    Notes
+    -----
+    The compiled :func:`aqf._kernels.window_residuals` has the same contract and does the
+    same sums; :func:`residuals_from_run` chooses between them (:mod:`aqf.backend`).
+    """
+    T = z.shape[0] - structure.s + 1
+    # S(Z_t^{t+s-1}): component r of window t is z[t + k_r, j_r] (eq. 18)
+    zwin = np.stack([z[k : k + T, j] for (j, k) in structure.rows], axis=1)
+    g = g[:T]
+    eps = zwin - g @ W.T  # eps = S(Z) - W* g, eq. 15
+    deps = None
+    if dg is not None:
+        dW = observability_matrix_derivative(system.Phi, system.H, system.dPhi, system.dH, structure)
+        deps = -(np.einsum("tn,prn->ptr", g, dW) + dg[:, :T] @ W.T)  # eq. 21
+        deps[:, ~np.isfinite(eps)] = np.nan
+    if burn_in:
+        eps[:burn_in] = np.nan
+        if deps is not None:
+            deps[:, :burn_in] = np.nan
+    return eps, deps, int(np.isfinite(eps).sum())
+
+
 def residuals_from_run(problem: Problem, system: LqgSystem, run: UDFilterRun, *, burn_in: int = 0) -> AqfResiduals:
-    """The AQF residuals given a filter pass (shared by the AQF and :func:`aqf.estimate`)."""
+    """The AQF residuals given a filter pass (shared by the AQF and :func:`aqf.estimate`).
+
+    The one place the window assembly chooses its implementation (:mod:`aqf.backend`):
+    the compiled :func:`aqf._kernels.window_residuals`, or
+    :func:`window_residuals_reference` under :func:`aqf.backend.use_reference`.
+    """
     structure = problem.structure
     z = problem.z
-    N = z.shape[0]
-    T = N - structure.s + 1
     W = observability_matrix(system.Phi, system.H, structure)
     check_nonsingular(W)
-    if not _USE_KERNELS:
-        dW = None
-        if run.dg is not None:
-            dW = observability_matrix_derivative(system.Phi, system.H, system.dPhi, system.dH, structure)
-        # S(Z_t^{t+s-1}): component r of window t is z[t + k_r, j_r] (eq. 18)
-        zwin = np.stack([z[k : k + T, j] for (j, k) in structure.rows], axis=1)
-        g = run.g[:T]
-        eps = zwin - g @ W.T  # eps = S(Z) - W* g, eq. 15
-        deps = None
-        if dW is not None:
-            deps = -(np.einsum("tn,prn->ptr", g, dW) + run.dg[:, :T] @ W.T)  # eq. 21
-            deps[:, ~np.isfinite(eps)] = np.nan
-        if burn_in:
-            eps = eps.copy()
-            eps[:burn_in] = np.nan
-            if deps is not None:
-                deps[:, :burn_in] = np.nan
-        present = int(np.isfinite(eps).sum())
-    else:  # the same sums, compiled (aqf._kernels.window_residuals)
-        from ._kernels import window_residuals
-
-        eps, deps, present = window_residuals(z, structure.rows, run.g, run.dg, W, burn_in, system=system)
+    window_residuals = window_residuals_reference if uses_reference() else _kernels.window_residuals
+    eps, deps, present = window_residuals(z, structure, run.g, run.dg, W, burn_in, system=system)
     if present == 0:
         if burn_in and np.isfinite(z).any():  # every sample lies in some window
+            T = eps.shape[0]
             raise SeriesTooShortError(
                 f"burn_in = {burn_in} leaves none of the {T} AQF windows of z", field="burn_in"
             )
@@ -230,15 +266,15 @@ def loglikelihood_from_run(run: UDFilterRun) -> LogLikelihood:
     d(log L) = -1/2 sum [dD_B / D_B + 2 D_B b db + b^2 dD_B].
     """
     mask = np.isfinite(run.b)
-    b, dB = run.b[mask], run.d_B[mask]
-    value = -0.5 * float(np.sum(_LOG_2PI + np.log(dB) + dB * b * b))
+    b, D_B = run.b[mask], run.d_B[mask]
+    value = -0.5 * float(np.sum(_LOG_2PI + np.log(D_B) + D_B * b * b))
     grad = None
     if run.db is not None:
         p = run.db.shape[0]
         grad = np.empty(p)
         for i in range(p):
-            db, ddB = run.db[i][mask], run.dd_B[i][mask]
-            grad[i] = -0.5 * float(np.sum(ddB / dB + 2.0 * dB * b * db + b * b * ddB))
+            db, dD_B = run.db[i][mask], run.dd_B[i][mask]
+            grad[i] = -0.5 * float(np.sum(dD_B / D_B + 2.0 * D_B * b * db + b * b * dD_B))
     return LogLikelihood(value, grad, int(mask.sum()))
 
 

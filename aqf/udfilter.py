@@ -7,7 +7,13 @@ with respect to theta (``mwgs_derivative``) and so carries dU_P, dD_P, dzhat wit
 Riccati differentiation. The whitened innovations b[t] = (U_B D_B)^{-1} r[t] and the
 factors D_B of B[t] = R + H P H^T come out of the same step and give the likelihood.
 
-This is the readable reference implementation; ``aqf._kernels`` holds the compiled one.
+This is the readable numpy reference. :func:`aqf._kernels.ud_filter_fast` is the same
+filter compiled (it returns the same :class:`UDFilterRun`, to rounding), and the one
+switch between the two is :mod:`aqf.backend`: every filter pass goes through
+:func:`aqf.functional.run_filter`, which runs this code under
+:func:`aqf.backend.use_reference` and the kernel otherwise. A change to the filter is
+made here first and then mirrored in the kernel; ``tests/test_kernels.py`` holds the two
+to agreement.
 """
 
 from __future__ import annotations
@@ -96,14 +102,14 @@ def ud_filter(system: LqgSystem, z: np.ndarray, *, sensitivities: bool = True) -
     U_Q, d_Q, dU_Q, dd_Q = _ud_with_derivative(S.Q, S.dQ, "Q", allow_singular=True)
 
     g = np.empty((N + 1, n))
-    U_all = np.empty((N + 1, n, n))
-    d_all = np.empty((N + 1, n))
+    U_P_all = np.empty((N + 1, n, n))
+    D_P_all = np.empty((N + 1, n))
     b_all = np.full((N, m), np.nan)
-    dB_all = np.full((N, m), np.nan)
-    UB_all = np.full((N, m, m), np.nan)
+    D_B_all = np.full((N, m), np.nan)
+    U_B_all = np.full((N, m, m), np.nan)
     dg = np.empty((p, N + 1, n)) if sens else None
-    db = np.full((p, N, m), np.nan) if sens else None
-    ddB = np.full((p, N, m), np.nan) if sens else None
+    db_all = np.full((p, N, m), np.nan) if sens else None
+    dD_B_all = np.full((p, N, m), np.nan) if sens else None
 
     U, d = U_Pi, d_Pi
     UD = U * d
@@ -118,7 +124,7 @@ def ud_filter(system: LqgSystem, z: np.ndarray, *, sensitivities: bool = True) -
     r_cache: dict[tuple[bool, ...], tuple] = {}
 
     for t in range(N + 1):
-        U_all[t], d_all[t] = U, d
+        U_P_all[t], D_P_all[t] = U, d
         g[t] = (U * d) @ zhat  # g = U_P D_P zhat, eq. 13
         if sens:
             for i in range(p):
@@ -173,11 +179,11 @@ def ud_filter(system: LqgSystem, z: np.ndarray, *, sensitivities: bool = True) -
         if mo:
             idx = np.flatnonzero(obs)
             b_all[t, idx] = -A_dag[0, 1 + n :]
-            dB_all[t, idx] = d_dag[1 + n :]
-            UB_all[t][np.ix_(idx, idx)] = A_dag[1 + n :, 1 + n :]
+            D_B_all[t, idx] = d_dag[1 + n :]
+            U_B_all[t][np.ix_(idx, idx)] = A_dag[1 + n :, 1 + n :]
             if sens:
-                db[:, t, idx] = -dres.dA_dag[:, 0, 1 + n :]
-                ddB[:, t, idx] = dres.dd_dag[:, 1 + n :]
+                db_all[:, t, idx] = -dres.dA_dag[:, 0, 1 + n :]
+                dD_B_all[:, t, idx] = dres.dd_dag[:, 1 + n :]
 
         zhat = A_dag[0, 1 : 1 + n].copy()
         U = A_dag[1 : 1 + n, 1 : 1 + n].copy()
@@ -187,4 +193,4 @@ def ud_filter(system: LqgSystem, z: np.ndarray, *, sensitivities: bool = True) -
             dU = dres.dA_dag[:, 1 : 1 + n, 1 : 1 + n].copy()
             dd = dres.dd_dag[:, 1 : 1 + n].copy()
 
-    return UDFilterRun(g, U_all, d_all, b_all, dB_all, UB_all, dg, db, ddB)
+    return UDFilterRun(g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)

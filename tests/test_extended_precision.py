@@ -34,11 +34,11 @@ SEED_DAY = 20260101
 N_DAY = 288
 
 
-@pytest.fixture(params=["kernels", "numpy"])
-def path(request, monkeypatch):
-    """The compiled kernels (default) and the numpy reference (aqf.functional._USE_KERNELS)."""
-    monkeypatch.setattr(aqf.functional, "_USE_KERNELS", request.param == "kernels", raising=False)
-    return request.param
+@pytest.fixture(params=["kernels", "reference"])
+def path(request):
+    """The compiled kernels (default) and the numpy reference (aqf.backend.use_reference)."""
+    with aqf.backend.use_backend(request.param):
+        yield request.param
 
 
 @pytest.fixture(scope="module")

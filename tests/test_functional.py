@@ -17,12 +17,12 @@ THETA0 = np.array([1e-4, 1e-4])
 SEED_DAY = 20260101
 
 
-@pytest.fixture(params=["kernels", "numpy"])
-def path(request, monkeypatch):
+@pytest.fixture(params=["kernels", "reference"])
+def path(request):
     """Run a test through the compiled kernels (the default) and through the numpy
-    reference (aqf.functional._USE_KERNELS = False, where that switch exists)."""
-    monkeypatch.setattr(aqf.functional, "_USE_KERNELS", request.param == "kernels", raising=False)
-    return request.param
+    reference (aqf.backend.use_reference)."""
+    with aqf.backend.use_backend(request.param):
+        yield request.param
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""The compiled kernels (aqf._kernels) against the numpy reference (aqf.udfilter, aqf.functional).
+"""The compiled kernels (aqf._kernels) against the numpy reference (aqf.udfilter.ud_filter,
+aqf.functional.window_residuals_reference), and the one switch between them (aqf.backend).
 
 Every field of the UDFilterRun, the likelihood and the AQF residuals must agree to a few
 hundred ulps relative to the norm of each array (RTOL_EXACT_ALGEBRA): the kernel performs
@@ -13,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import aqf
-from aqf import _kernels, functional
-from aqf.errors import NotPositiveDefiniteError
-from aqf.functional import loglikelihood_from_run, prepare, residuals_from_run
+from aqf import _kernels, backend, functional
+from aqf.errors import InputError, NotPositiveDefiniteError
+from aqf.functional import loglikelihood_from_run, prepare, residuals_from_run, window_residuals_reference
 from aqf.udfilter import ud_filter
 from reference.systems import random_family, simulate_system
 from tolerances import RTOL_EXACT_ALGEBRA
@@ -61,7 +62,7 @@ def _drcm4_series(seed, N, gaps):
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    _kernels.warmup()
+    aqf.warmup()
 
 
 # ---------------------------------------------------------------------------------------
@@ -105,28 +106,25 @@ def test_drcm4_at_theta0_and_likelihood_and_aqf():
         assert abs(ll_f.value - ll_r.value) <= RTOL_EXACT_ALGEBRA * abs(ll_r.value)
         np.testing.assert_allclose(ll_f.gradient, ll_r.gradient, rtol=RTOL_DERIV, atol=0)
         for burn_in in (0, 5):
-            functional._USE_KERNELS = False
-            try:
+            with backend.use_reference():
                 a = residuals_from_run(pb, S, ref, burn_in=burn_in)  # numpy assembly
-            finally:
-                functional._USE_KERNELS = True
             b = residuals_from_run(pb, S, fast, burn_in=burn_in)  # compiled assembly
             assert a.n_windows == b.n_windows
             _close("eps", a.eps, b.eps, 1e-11)  # eps = zwin - W g: cond(W) up to ~1e8
             _close("deps", a.deps, b.deps, RTOL_DERIV)
 
 
-def test_public_functions_use_the_kernel(monkeypatch):
+def test_public_functions_use_the_kernel():
     """aqf.loglikelihood / aqf_value_and_gradient / aqf_residuals equal the numpy path."""
     model, z = _drcm4_series(3, 288, [(10, 20)])
     theta = np.array([0.02, 0.25])
     fast_ll = aqf.loglikelihood(model, theta, z)
     fast_j = aqf.aqf_value_and_gradient(model, theta, z)
-    monkeypatch.setattr(functional, "_USE_KERNELS", False)
     fast_r = aqf.aqf_residuals(model, theta, z, jacobian=False, burn_in=3)
-    ref_ll = aqf.loglikelihood(model, theta, z)
-    ref_j = aqf.aqf_value_and_gradient(model, theta, z)
-    ref_r = aqf.aqf_residuals(model, theta, z, jacobian=False, burn_in=3)
+    with backend.use_reference():
+        ref_ll = aqf.loglikelihood(model, theta, z)
+        ref_j = aqf.aqf_value_and_gradient(model, theta, z)
+        ref_r = aqf.aqf_residuals(model, theta, z, jacobian=False, burn_in=3)
     assert ref_r.deps is None and fast_r.deps is None and ref_r.n_windows == fast_r.n_windows
     _close("eps", ref_r.eps, fast_r.eps, 1e-11)
     assert abs(fast_ll.value - ref_ll.value) <= RTOL_EXACT_ALGEBRA * abs(ref_ll.value)
@@ -188,9 +186,11 @@ def test_semidefinite_Q_and_errors_match_the_reference():
 
 
 def test_warmup_is_cheap_once_compiled():
-    assert _kernels.warmup() >= 0.0
-    assert _kernels.warmup(all_sizes=True) >= 0.0
-    assert "warmup" in aqf.__all__ and aqf.warmup is _kernels.warmup
+    from aqf.warmup import warmup
+
+    assert aqf.warmup() >= 0.0
+    assert aqf.warmup(all_sizes=True) >= 0.0
+    assert "warmup" in aqf.__all__ and aqf.warmup is warmup
 
 
 def test_cache_dir_fallback_when_nothing_is_writable(monkeypatch):
@@ -216,9 +216,9 @@ def test_cache_dir_fallback_when_nothing_is_writable(monkeypatch):
     N=st.integers(4, 40),
     burn_in=st.integers(0, 6),
 )
-def test_window_residuals_equal_numpy_formula(seed, indices, p, N, burn_in):
+def test_window_residuals_kernel_equals_reference(seed, indices, p, N, burn_in):
     """The compiled eq. 15 / 21 assembly for any observability structure (m outputs)."""
-    from aqf.observability import observability_matrix, observability_matrix_derivative, observability_structure
+    from aqf.observability import observability_matrix, observability_structure
 
     rng = np.random.default_rng(seed)
     structure = observability_structure(tuple(indices))
@@ -232,18 +232,92 @@ def test_window_residuals_equal_numpy_formula(seed, indices, p, N, burn_in):
     g = rng.standard_normal((N + 1, n))
     dg = rng.standard_normal((p, N + 1, n)) if p else None
     W = observability_matrix(Phi, H, structure)
-    S = type("S", (), {"Phi": Phi, "dPhi": dPhi, "dH": dH})()
-    eps, deps, present = _kernels.window_residuals(z, structure.rows, g, dg, W, burn_in, system=S)
+    S = type("S", (), {"Phi": Phi, "H": H, "dPhi": dPhi, "dH": dH})()
+    eps, deps, present = _kernels.window_residuals(z, structure, g, dg, W, burn_in, system=S)
+    eps_ref, deps_ref, present_ref = window_residuals_reference(z, structure, g, dg, W, burn_in, system=S)
     T = N - structure.s + 1
-    zwin = np.stack([z[k : k + T, j] for (j, k) in structure.rows], axis=1)
-    eps_ref = zwin - g[:T] @ W.T
-    eps_ref[:burn_in] = np.nan
+    assert eps.shape == (T, n) and present == present_ref
     _close("eps", eps_ref, eps, RTOL_EXACT_ALGEBRA)
-    assert present == int(np.isfinite(eps_ref).sum())
+    assert np.all(np.isnan(eps[:burn_in]))
     if p:
-        dW = observability_matrix_derivative(Phi, H, dPhi, dH, structure)
-        deps_ref = -(np.einsum("tn,prn->ptr", g[:T], dW) + dg[:, :T] @ W.T)
-        deps_ref[:, ~np.isfinite(eps_ref)] = np.nan
+        assert deps.shape == (p, T, n)
         _close("deps", deps_ref, deps, RTOL_EXACT_ALGEBRA)
     else:
-        assert deps is None
+        assert deps is None and deps_ref is None
+
+
+# ---------------------------------------------------------------------------------------
+# The switch (aqf.backend)
+# ---------------------------------------------------------------------------------------
+def _forbid(monkeypatch, *targets):
+    def boom(*args, **kwargs):
+        raise AssertionError("the other backend ran")
+
+    for module, name in targets:
+        monkeypatch.setattr(module, name, boom)
+
+
+class _process_wide:
+    """set_backend for the block, then back to the kernels."""
+
+    def __init__(self, name):
+        self.name = name
+
+    def __enter__(self):
+        backend.set_backend(self.name)
+
+    def __exit__(self, *exc):
+        backend.set_backend("kernels")
+
+
+_KERNEL_FUNCTIONS = ((_kernels, "ud_filter_fast"), (_kernels, "window_residuals"))
+_REFERENCE_FUNCTIONS = ((functional, "ud_filter"), (functional, "window_residuals_reference"))
+
+
+@pytest.mark.parametrize("how", ["context", "process"])
+def test_reference_backend_runs_no_kernel(monkeypatch, how):
+    """Under the reference, every filter pass and window assembly (the AQF, the
+    likelihood, identify, estimate) stays in numpy."""
+    model, z = _drcm4_series(5, 144, [(30, 40)])
+    _forbid(monkeypatch, *_KERNEL_FUNCTIONS)
+    with backend.use_reference() if how == "context" else _process_wide("reference"):
+        assert backend.get_backend() == "reference"
+        aqf.aqf_value_and_gradient(model, (0.01, 0.3), z)
+        aqf.loglikelihood(model, (0.01, 0.3), z)
+        fit = aqf.identify(model, z, (1e-4, 1e-4), method="aqf")
+        aqf.estimate(model, fit.theta, z)
+    assert backend.get_backend() == "kernels"
+
+
+def test_kernel_backend_runs_no_reference(monkeypatch):
+    model, z = _drcm4_series(5, 144, [(30, 40)])
+    _forbid(monkeypatch, *_REFERENCE_FUNCTIONS)
+    assert backend.get_backend() == "kernels"  # the default
+    aqf.aqf_value_and_gradient(model, (0.01, 0.3), z)
+    aqf.loglikelihood(model, (0.01, 0.3), z)
+
+
+def test_switch_restores_on_error_nests_and_stays_in_its_thread():
+    import threading
+
+    with pytest.raises(RuntimeError):
+        with backend.use_reference():
+            raise RuntimeError
+    assert backend.get_backend() == "kernels"
+    seen = []
+    with backend.use_reference():
+        with backend.use_backend("kernels"):
+            assert backend.get_backend() == "kernels"
+        assert backend.uses_reference()
+        other = threading.Thread(target=lambda: seen.append(backend.get_backend()))
+        other.start()
+        other.join()
+    assert seen == ["kernels"]  # another thread keeps the process-wide default
+
+
+@pytest.mark.parametrize("call", [backend.set_backend, lambda name: backend.use_backend(name).__enter__()])
+def test_unknown_backend_is_an_input_error(call):
+    with pytest.raises(InputError) as e:
+        call("cuda")
+    assert e.value.field == "backend" and "reference" in str(e.value)
+    assert backend.get_backend() == "kernels"

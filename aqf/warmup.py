@@ -1,0 +1,52 @@
+"""Compile or load the kernels before the first request: :func:`warmup` (``aqf.warmup``).
+
+numba compiles :mod:`aqf._kernels` on the first call on a machine (~20 s) and loads the
+cached machine code on later ones (a fraction of a second, docs/performance.md). A
+worker process calls :func:`warmup` when it starts (``aqf.identify_many``'s pool, the
+service's executors, the Docker image build) so that no fit pays either latency.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ._kernels import ud_filter_fast, window_residuals
+from .observability import observability_structure
+
+__all__ = ["warmup"]
+
+
+def warmup(all_sizes: bool = False) -> float:
+    """Compile (first run on a machine) or load from the cache (later runs) the kernels.
+
+    Covers everything the 4dDRCM uses; ``all_sizes`` also the generic-size filter kernel
+    (other model families, ~10-20 s more on a cold cache). Returns the seconds it took.
+    Workers call this when they start so that no request pays the latency (see
+    docs/performance.md for cold-compile and cache-load times).
+    """
+    t0 = time.perf_counter()
+    from .models import Drcm4
+
+    model = Drcm4(prior="explicit", x0bar=np.array([0.5, -0.5, 0.0, 36.0]), Pi0=np.diag([0.5, 0.5, 1.0, 1.0]))
+    S = model.system(np.array([0.01, 0.3]))
+    z = np.full((12, 1), 36.0)
+    z[3] = np.nan
+    structure = observability_structure((4,))
+    for sens in (True, False):
+        run = ud_filter_fast(S, z, sensitivities=sens)
+        W = np.ones((4, 4))
+        window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
+    if all_sizes:
+        from .lqg import LqgSystem
+
+        S3 = LqgSystem(
+            Phi=0.5 * np.eye(2), Gamma=np.eye(2), H=np.eye(2), Q=np.eye(2), R=np.eye(2),
+            x0bar=np.zeros(2), Pi0=np.eye(2), dPhi=np.zeros((1, 2, 2)), dGamma=np.zeros((1, 2, 2)),
+            dH=np.zeros((1, 2, 2)), dQ=np.zeros((1, 2, 2)), dR=np.zeros((1, 2, 2)),
+            dx0bar=np.zeros((1, 2)), dPi0=np.zeros((1, 2, 2)),
+        )
+        for sens in (True, False):
+            ud_filter_fast(S3, np.zeros((3, 2)), sensitivities=sens)
+    return time.perf_counter() - t0
