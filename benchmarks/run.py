@@ -25,7 +25,7 @@ import warnings
 import numpy as np
 
 import aqf
-from aqf import functional
+from aqf import backend
 
 THETA_TRUE = np.array([0.01, 0.3])
 THETA0 = (1e-4, 1e-4)
@@ -237,11 +237,8 @@ def main(argv=None) -> int:
     numbers["sm_fit_theta"] = np.asarray(res_sm.params).tolist()
 
     # reference: the numpy implementation of the same AQF value + gradient
-    functional._USE_KERNELS = False
-    try:
+    with backend.use_reference():
         t_numpy = best_time(lambda: aqf.aqf_value_and_gradient(problem, theta), min_time=min_time, repeats=2)
-    finally:
-        functional._USE_KERNELS = True
     rows.insert(0, ("0. AQF value+gradient: compiled vs numpy reference", t_aqf, t_numpy, None, "speed-up of the kernels"))
 
     # 4. identify_many throughput
