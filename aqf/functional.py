@@ -48,6 +48,7 @@ __all__ = [
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
+
 class Problem(NamedTuple):
     """A model with its prior resolved for one series, and the series as (N, m)."""
 
@@ -195,8 +196,8 @@ def window_residuals_reference(z, structure, g, dg, W, burn_in=0, *, system=None
 
     Notes
     -----
-    The compiled :func:`aqf._kernels.window_residuals` has the same contract and does the
-    same sums; :func:`residuals_from_run` chooses between them (:mod:`aqf.backend`).
+    The compiled :func:`aqf._kernels.window_residuals` has the same contract and the same
+    formulas; :func:`residuals_from_run` chooses between them (:mod:`aqf.backend`).
     """
     T = z.shape[0] - structure.s + 1
     # S(Z_t^{t+s-1}): component r of window t is z[t + k_r, j_r] (eq. 18)
