@@ -33,11 +33,11 @@ from constants import N_DAY, SEED_DAY, THETA0, THETA_TRUE, U_STAR
 THETA_TRUE, THETA0 = tuple(THETA_TRUE.tolist()), tuple(THETA0.tolist())
 
 
-@pytest.fixture(params=["kernels", "numpy"])
-def path(request, monkeypatch):
-    """The compiled kernels (default) and the numpy reference (aqf.functional._USE_KERNELS)."""
-    monkeypatch.setattr(aqf.functional, "_USE_KERNELS", request.param == "kernels", raising=False)
-    return request.param
+@pytest.fixture(params=["kernels", "reference"])
+def path(request):
+    """The compiled kernels (default) and the numpy reference (aqf.backend.use_reference)."""
+    with aqf.backend.use_backend(request.param):
+        yield request.param
 
 
 @pytest.fixture(scope="module")
