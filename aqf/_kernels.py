@@ -458,7 +458,7 @@ def _filter_core(
                         acc += A[r, e] * Mx[e, c]
                     dA[i, r, c] = acc
 
-        # -- read off the blocks (SPEC section 4) --------------------------------------
+        # -- read off the blocks (docs/method.md section 4.3) --------------------------------------
         if mo:
             for c in range(m):
                 b_all[t, c] = -A[0, 1 + n + c]

@@ -8,7 +8,7 @@ predicted state in standard observable coordinates (eq. 15, 18):
     dJ/dtheta_i = 1/N' sum_t eps[t]^T deps[t]/dtheta_i                               (eq. 20)
 
 g[t] and dg[t] come from the adaptive UD filter (Algorithm 2) run in the original
-coordinates; W* g is the exact similarity map to the 4dDSOM (SPEC section 3), so no
+coordinates; W* g is the exact similarity map to the 4dDSOM (docs/method.md section 3.4), so no
 filter step ever sees the ill-conditioned W*. Windows are t = 0..N-s (N' = N - s + 1,
 the factor 1/(2(N-3)) for s = 4). A window component whose sample is missing is dropped
 and N' counts the components present divided by n, so the full-data case is unchanged.

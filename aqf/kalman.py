@@ -2,8 +2,11 @@
 
 This is the textbook recursion with the Riccati equation differentiated term by term.
 It is the independent baseline against which the UD filter (Algorithms 1-2) is tested,
-and it is public for users who want it. It is not the numerically robust path: near
-lambda = 1e-4 its covariance loses accuracy (SPEC section 3).
+and it is public for users who want it. In the original coordinates it is as accurate as the UD filter on the 4dDRCM at
+theta0 = (1e-4, 1e-4); what loses accuracy there is any filter run in the standard
+observable (DSOM) coordinates, where cond(W) ~ 1e8 (docs/method.md section 3.4). The UD filter
+keeps D > 0 where the conventional covariance update loses definiteness (the
+ill-conditioned example of the tests).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class LqgSystem:
-    """x[t+1] = Phi x[t] + Gamma w[t], z[t] = H x[t] + v[t] (eq. 1, SPEC section 1).
+    """x[t+1] = Phi x[t] + Gamma w[t], z[t] = H x[t] + v[t] (eq. 1, docs/method.md section 1).
 
     w ~ N(0, Q), v ~ N(0, R), x[0] ~ N(x0bar, Pi0). Each ``d*`` array holds the partial
     derivatives with respect to theta_1..theta_p along its leading axis.

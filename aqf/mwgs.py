@@ -69,7 +69,7 @@ def mwgs(pre: np.ndarray, w: np.ndarray) -> MWGSResult:
 def mwgs_derivative(
     res: MWGSResult, dpre: np.ndarray, w: np.ndarray, dw: np.ndarray
 ) -> MWGSDerivative:
-    """Derivative of the MWGS factors (Algorithm 2, steps 11-14; SPEC section 6).
+    """Derivative of the MWGS factors (Algorithm 2, steps 11-14; docs/method.md section 5.2).
 
     X = B^T D_w dA A_dag^{-T} = L0 + D0 + U0 (strictly lower, diagonal, strictly upper),
     Y = B^T dD_w B = U2^T + D2 + U2, then

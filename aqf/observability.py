@@ -4,7 +4,7 @@ For an LQG system with m >= 1 outputs the partial observability indices p_j sele
 rows h_j Phi^k (k < p_j) of the transformation W* (eq. 7); x* = W* x gives the standard
 observable model (eq. 8-11). The AQF (eq. 14-18) compares stacked measurements with
 W* g[t]; ``aqf.functional`` evaluates that product in the original coordinates, which
-SPEC section 3 shows to be exact and far better conditioned than running the filter on
+docs/method.md section 3.4 shows to be exact and far better conditioned than running the filter on
 the transformed matrices.
 """
 
@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 #: Relative singular-value threshold below which W counts as singular. cond(W) reaches
-#: ~1e8 for the 4dDRCM at lambda = 1e-4 (SPEC section 3), which is still observable.
+#: ~1e8 for the 4dDRCM at lambda = 1e-4 (docs/method.md section 3.4), which is still observable.
 _RANK_RTOL = 1e-13
 
 

@@ -1,4 +1,4 @@
-"""Seeded simulation of an LQG model (SPEC section 0 conventions)."""
+"""Seeded simulation of an LQG model (docs/method.md section 0)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ __all__ = ["simulate"]
 def simulate(model: ParametrisedModel, theta, n: int, seed=None, *, x0=None, return_states: bool = False):
     """Simulate z[0..n-1] from the model at theta.
 
-    Conventions (SPEC section 0): rng = numpy.random.default_rng(seed); w = standard
+    Conventions (docs/method.md section 0): rng = numpy.random.default_rng(seed); w = standard
     normals (n, q), then v = standard normals (n, m), in that order; x[0] = x0 (eq. 5 for
     the 4dDRCM, which needs ``u_star``); z[t] = H x[t] + chol(R) v[t];
     x[t+1] = Phi x[t] + Gamma chol(Q) w[t].

@@ -1,4 +1,4 @@
-"""UD (modified Cholesky) factorisation P = U D U^T and its derivative (SPEC sections 4, 6).
+"""UD (modified Cholesky) factorisation P = U D U^T and its derivative (docs/method.md section 4.1).
 
 U is unit upper triangular and D = diag(d) is positive. These are the factors that the
 orthogonalized UD filter (Algorithm 1) carries in place of the covariance P.
@@ -80,7 +80,7 @@ def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -
 
 
 def ud_factor_derivative(U: np.ndarray, d: np.ndarray, dP: np.ndarray) -> UDFactors:
-    """Derivative of the UD factors of P in the direction dP (SPEC section 6).
+    """Derivative of the UD factors of P in the direction dP (docs/method.md section 4.1).
 
     With N = U^{-1} dU (strictly upper triangular) the identity
     U^{-1} dP U^{-T} = N D + dD + (N D)^T gives dD as the diagonal and N D as the

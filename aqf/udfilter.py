@@ -90,7 +90,7 @@ def ud_filter(system: LqgSystem, z: np.ndarray, *, sensitivities: bool = True) -
 
     After MWGS: A_dag[0, 1:1+n] = zhat[t+1]^T, A_dag[1:1+n, 1:1+n] = U_P[t+1],
     D_dag[1:1+n] = D_P[t+1], A_dag[0, 1+n:] = -b[t]^T, A_dag[1+n:, 1+n:] = U_B,
-    D_dag[1+n:] = D_B (SPEC section 4).
+    D_dag[1+n:] = D_B (docs/method.md section 4.3).
     """
     S = system
     N = z.shape[0]

@@ -69,7 +69,7 @@ def test_estimate_fields_are_consistent(two_days):
 
 @pytest.mark.parametrize("start_hour, start_minute", [(0, 0), (22, 30), (7, 5)])
 def test_acrophase_clock_of_a_noise_free_cosine(start_hour, start_minute):
-    """x1 + x2 = sin(omega t) from x0 = [1/2, -1/2] peaks 6 h after the start (SPEC section 2)."""
+    """x1 + x2 = sin(omega t) from x0 = [1/2, -1/2] peaks 6 h after the start (docs/method.md sections 2 and 11)."""
     model = aqf.Drcm4(u_star=U_STAR, R=1e-8)
     tau, n = 5.0, 288
     t = np.arange(n) * tau

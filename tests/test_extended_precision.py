@@ -1,7 +1,7 @@
 """AQF value and gradient against a 50-digit mpmath reference (tests/reference/mp_kalman.py).
 
 The case that matters is theta0 = (1e-4, 1e-4), the paper's starting point, with the
-"paper" prior (aqf.Drcm4(u_star=36.0)): cond(W) ~ 1e8 there (SPEC section 3). Our AQF
+"paper" prior (aqf.Drcm4(u_star=36.0)): cond(W) ~ 1e8 there (docs/method.md section 3.4). Our AQF
 (the UD filter in original coordinates, mapped with W and dW) must agree with the exact
 value to RTOL_EXTENDED = 1e-6; a filter run naively on the DSOM matrices
 (Phi* = W Phi W^-1, ... from aqf.observability.standard_observable_form) must not.
@@ -162,7 +162,7 @@ def test_aqf_vs_mpmath_at_domain_corners(theta, prior):
 
 
 def test_conventional_kf_in_original_coordinates_is_accurate_at_theta0(day, exact):
-    """SPEC section 3's "percent-level errors" of a conventional KF near lambda = 1e-4
+    """The "percent-level errors" (docs/method.md section 3.4) of a conventional KF near lambda = 1e-4
     concern the DSOM coordinates (test above); in the original coordinates, mapped with
     W and dW like ours, the conventional KF is as accurate as the UD filter here
     (measured J 5.7e-14, dJ 6.4e-13)."""

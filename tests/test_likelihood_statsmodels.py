@@ -2,7 +2,7 @@
 
 Same 4-state model, same data, known initialisation with x0bar and Pi0 of the resolved
 model. Conventions match: statsmodels' initial state a_1 ~ N(x0bar, Pi0) is the state at
-the first observation, like our g[0] = x0bar, P[0] = Pi0 (SPEC section 0), and its
+the first observation, like our g[0] = x0bar, P[0] = Pi0 (docs/method.md section 0), and its
 log-likelihood is sum_t -1/2 [log 2 pi + log F_t + v_t^2 / F_t] (loglikelihood_burn = 0),
 with NaN observations skipped exactly as our filter skips them.
 """

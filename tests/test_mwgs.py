@@ -2,7 +2,7 @@
 
 Checks: the defining identities A^T = Adag B^T, B^T Dw B = Ddag, A^T Dw A = Adag Ddag
 Adag^T; uniqueness (Adag, Ddag are the UD factors of A^T Dw A); closed forms for k = 2;
-the derivative (Algorithm 2, SPEC section 6) against the derivative of the UD factors of
+the derivative (Algorithm 2, docs/method.md section 5.2) against the derivative of the UD factors of
 A^T Dw A and against Richardson central differences.
 """
 
@@ -125,7 +125,7 @@ def test_mwgs_zero_weight_column():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_filter_array_step_read_off(seed):
     """One array step of eq. 12 built by hand and orthogonalised by MWGS: every block that
-    SPEC section 4 reads off, against the conventional Kalman formulas, including the
+    docs/method.md section 4.3 reads off, against the conventional Kalman formulas, including the
     corrected sign of the whitened innovation and the value of Ddag[0]."""
     from reference.systems import random_family, random_spd
 

@@ -1,6 +1,6 @@
-"""Observability indices, W* and the standard observable form (aqf/observability.py; SPEC 3).
+"""Observability indices, W* and the standard observable form (aqf/observability.py; docs/method.md section 3).
 
-Closed forms for the 4dDRCM (SPEC section 3, re-derived there):
+Closed forms for the 4dDRCM (docs/method.md sections 3.2-3.3, re-derived there):
     det W = -4 s (1 - c)(1 - d)(1 - 2 d c + d^2)
     Phi* = companion, last row [-a4, -a3, -a2, -a1] = [-d, 1 + d(2c+1), -(d+1)(2c+1), d+1+2c]
     Gamma* = sigma sqrt(1 - d^2) [1, d, d^2, d^3]^T,  H* = [1, 0, 0, 0]
@@ -120,7 +120,7 @@ def test_dsom_closed_forms(theta):
 
 @pytest.mark.parametrize("theta", THETAS)
 def test_dsom_derivative_closed_forms(theta):
-    """dd/dlambda = -tau d, then the chain rule on the closed forms (SPEC section 6)."""
+    """dd/dlambda = -tau d, then the chain rule on the closed forms (docs/method.md section 3.5)."""
     S = MODEL.system(np.array(theta))
     f = standard_observable_form(S)
     c, s, d = _csd(MODEL, theta[0])

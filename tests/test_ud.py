@@ -1,4 +1,4 @@
-"""UD factorisation P = U D U^T and its derivative (aqf/ud.py; SPEC sections 4, 6)."""
+"""UD factorisation P = U D U^T and its derivative (aqf/ud.py; docs/method.md section 4.1)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The adaptive UD filter (Algorithms 1-2, aqf/udfilter.py) against the conventional
 Kalman predictor with forward sensitivities (aqf/kalman.py) and finite differences.
 
-SPEC section 8: UD filter == conventional KF (g, P = U D U^T) to ~1e-9 relative where the
+docs/method.md section 13: UD filter == conventional KF (g, P = U D U^T) to ~1e-9 relative where the
 problem is well conditioned; U unit upper triangular and D > 0 throughout; dg (Algorithm
 2) == differentiated KF == central differences.
 """

@@ -10,11 +10,11 @@ Tests import these names; a test never invents its own tolerance for one of thes
 RTOL_EXACT_ALGEBRA = 1e-12
 
 #: Two float64 algorithms for the same recursion (UD filter vs the conventional Kalman
-#: predictor, vs statsmodels) where the problem is well conditioned (SPEC section 8:
+#: predictor, vs statsmodels) where the problem is well conditioned (docs/method.md section 13:
 #: "to ~1e-9 relative where cond(W) allows").
 RTOL_FILTER_VS_KF = 1e-9
 
-#: statsmodels' MLEModel vs our prediction-error log-likelihood (SPEC section 8: ~1e-12).
+#: statsmodels' MLEModel vs our prediction-error log-likelihood (docs/method.md section 13: ~1e-12).
 #: Measured on the seeded day: 7.7e-15 at the true theta, 5.7e-14 at theta0 (where log L
 #: is a sum of 288 terms of both signs), 3.9e-16 at (0.1, 1.0).
 RTOL_LOGLIK_STATSMODELS = 1e-12

@@ -1,4 +1,4 @@
-"""Monte Carlo of the Table-1 experiment (SPEC section 7) over seeded replications.
+"""Monte Carlo of the Table-1 experiment (docs/method.md section 12) over seeded replications.
 
 For each seed k: simulate N = 576 samples (two days, tau = 5 min) with
 ``aqf.simulate(aqf.Drcm4(u_star=36.0), (0.01, 0.3), 576, seed=k, return_states=True)``,

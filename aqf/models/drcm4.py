@@ -1,4 +1,4 @@
-"""The 4dDRCM model of daily body temperature (eq. 3-5, SPEC section 2).
+"""The 4dDRCM model of daily body temperature (eq. 3-5, docs/method.md section 2).
 
 State x = [x1, x2, x3, x4]: (x1, x2) a 24 h rotation pair whose sum x1 + x2 is the
 circadian wave, x3 an AR(1) thermoregulation deviation with decay lambda (per minute)

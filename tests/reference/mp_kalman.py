@@ -1,6 +1,6 @@
 """Extended-precision (mpmath) reference: Kalman predictor, forward sensitivities, AQF.
 
-Written from SPEC sections 1-6 only (no aqf code is called): the 4dDRCM matrices are
+Written from docs/method.md sections 1-7 only (no aqf code is called): the 4dDRCM matrices are
 rebuilt from theta in mpmath (eq. 3-5), the predictor of eq. 2 is the textbook recursion
 
     r = z - H g,  B = R + H P H^T,  K = Phi P H^T / B,
@@ -96,7 +96,7 @@ class MpSystem:
 
 
 def mp_drcm4_system(model, theta, *, dps: int = 50) -> MpSystem:
-    """The 4dDRCM of eq. 3-5 (SPEC section 2) at theta = (lambda, sigma), in mpmath.
+    """The 4dDRCM of eq. 3-5 (docs/method.md section 2) at theta = (lambda, sigma), in mpmath.
 
     ``model`` is an :class:`aqf.Drcm4` whose prior has been resolved (explicit x0bar and
     Pi0 in original coordinates); only its scalar settings and those two arrays are read.
