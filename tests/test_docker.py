@@ -168,7 +168,6 @@ def test_run_job_restart_and_find_it(container):
     # The kernels came from the cache compiled at build time: nothing under the user's cache
     # (or anywhere outside /data and /tmp) was written in the container.
     changed = docker("diff", container.name).stdout.splitlines()
-    print("\n".join(changed))
     assert not [c for c in changed if "/home/aqf/.cache/numba" in c], changed
 
     docker("restart", "--time", "20", container.name, timeout=COMMAND_TIMEOUT)
