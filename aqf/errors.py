@@ -12,6 +12,7 @@ import numpy as np
 __all__ = [
     "AqfError",
     "InputError",
+    "InputErrors",
     "SeriesTooShortError",
     "ParameterDomainError",
     "UnobservableError",
@@ -37,6 +38,35 @@ class AqfError(Exception):
 
 class InputError(AqfError, ValueError):
     """An argument has the wrong shape, type or non-finite values."""
+
+
+class InputErrors(InputError):
+    """Several inputs are wrong at once (e.g. many bad rows of an upload), each named.
+
+    Parameters
+    ----------
+    items : sequence of (field, reason)
+        Every offending input with its reason, in input order; at least one.
+    message : str, optional
+        A summary; by default the count and the first item.
+
+    Attributes
+    ----------
+    items : list of (str, str)
+        The (field, reason) pairs.
+    field : str
+        The field of the first item, so a caller that handles one error still names one.
+    """
+
+    def __init__(self, items, message: str | None = None):
+        self.items = [(str(f), str(r)) for f, r in items]
+        if not self.items:
+            raise ValueError("InputErrors needs at least one (field, reason) item")
+        first_field, first_reason = self.items[0]
+        if message is None:
+            count = len(self.items)
+            message = f"{count} invalid input(s); first: {first_field}: {first_reason}"
+        super().__init__(message, field=first_field)
 
 
 class SeriesTooShortError(InputError):
