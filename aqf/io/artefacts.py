@@ -1,0 +1,148 @@
+"""Artefacts of skin and core probes, found on the regular grid and marked missing.
+
+Two kinds are recognised (values in Cel on the grid of interval tau):
+
+* **probe detachment** - a probe that loses contact reads the ambient air: its value falls
+  towards room temperature, far faster than a body cools, then stays low until the probe is
+  reattached. A slot is part of a detachment when
+
+  - its value is below ``floor`` (default 34 Cel: below any core temperature of a person
+    who is not severely hypothermic, and below the usual skin-probe reading), or
+  - it starts a fall of at least ``min_drop`` (default 1 Cel) from the previous observed
+    value at a rate above ``max_fall_rate`` (default 0.5 Cel/min), together with the slots
+    after it until the value is back within ``min_drop`` of the level before the fall.
+
+  The rate: the fastest core cooling reported in people is whole-body immersion in ice
+  water for exertional heat stroke, 0.15-0.35 Cel/min (Casa et al., Exerc. Sport Sci. Rev.
+  35 (2007) 141-149; McDermott et al., J. Athl. Train. 44 (2009) 84-93); resting daily
+  rhythms change by about 0.005 Cel/min. 0.5 Cel/min is above both; a detached
+  thermistor (time constant of minutes in air) falls at 1-5 Cel/min. ``min_drop`` keeps the
+  rule away from the measurement noise: with the paper's noise (std 0.125 Cel) the
+  difference of two samples has std 0.18 Cel, so a 1 Cel fall is a 5.6-sigma event.
+* **isolated spike** - one slot that differs from both observed neighbours by more than
+  ``spike`` (default 1 Cel) in the same direction while the neighbours agree with each
+  other within ``spike / 2``: the body cannot go there and come back within 2 tau.
+  (With the paper's noise, a 1 Cel spike is 6.5 sigma of v_k - (v_{k-1} + v_{k+1}) / 2.)
+
+The defaults give no false positive on 100 simulated days of the paper's model and find
+injected detachments with recall >= 0.95 (tests/test_io_artefacts.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["ArtefactRules", "Artefact", "find_artefacts", "ARTEFACT_MODES"]
+
+ARTEFACT_MODES = ("mark", "keep")
+
+
+@dataclass(frozen=True)
+class ArtefactRules:
+    """Thresholds of :func:`find_artefacts` (all in Cel, Cel/min)."""
+
+    floor: float = 34.0
+    max_fall_rate: float = 0.5
+    min_drop: float = 1.0
+    spike: float = 1.0
+
+    def __post_init__(self):
+        for name in ("floor", "max_fall_rate", "min_drop", "spike"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value)) or (name != "floor" and value <= 0):
+                raise InputError(f"artefact rule {name} must be a finite positive number, got {value!r}",
+                                 field=f"artefacts.{name}")
+
+
+@dataclass(frozen=True)
+class Artefact:
+    """One run of consecutive artefact slots.
+
+    Attributes
+    ----------
+    kind : {"detachment", "spike"}
+    first_slot, last_slot : int
+        Grid indices, inclusive.
+    """
+
+    kind: str
+    first_slot: int
+    last_slot: int
+
+    @property
+    def n_slots(self) -> int:
+        return self.last_slot - self.first_slot + 1
+
+
+def _runs(mask: np.ndarray, kind: str) -> list[Artefact]:
+    if not mask.any():
+        return []
+    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return [Artefact(kind, int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def _detachments(values: np.ndarray, interval_minutes: float, rules: ArtefactRules) -> np.ndarray:
+    mask = values < rules.floor  # NaN compares False
+    idx = np.flatnonzero(np.isfinite(values))
+    if len(idx) < 2:
+        return mask
+    v = values[idx]
+    fall = v[:-1] - v[1:]
+    minutes = np.diff(idx) * interval_minutes
+    onsets = np.flatnonzero((fall >= rules.min_drop) & (fall / minutes > rules.max_fall_rate)) + 1
+    position = 0
+    for k in onsets:  # few onsets: a loop over them, not over the samples
+        if k < position:
+            continue
+        level = v[k - 1] - rules.min_drop
+        back = np.flatnonzero(v[k:] >= level)
+        end = k + back[0] if len(back) else len(v)
+        mask[idx[k:end]] = True
+        position = end
+    return mask
+
+
+def _spikes(values: np.ndarray, rules: ArtefactRules) -> np.ndarray:
+    mask = np.zeros(len(values), dtype=bool)
+    idx = np.flatnonzero(np.isfinite(values))
+    if len(idx) < 3:
+        return mask
+    v = values[idx]
+    before, centre, after = v[:-2], v[1:-1], v[2:]
+    up = (centre - before > rules.spike) & (centre - after > rules.spike)
+    down = (before - centre > rules.spike) & (after - centre > rules.spike)
+    calm = np.abs(before - after) < rules.spike / 2
+    mask[idx[1:-1][(up | down) & calm]] = True
+    return mask
+
+
+def find_artefacts(values, interval_minutes: float, rules: ArtefactRules = ArtefactRules()):
+    """The artefact slots of a gridded series (see the module text for the rules).
+
+    Parameters
+    ----------
+    values : (n,) float
+        Cel on the regular grid, NaN missing.
+    interval_minutes : float
+        tau.
+    rules : ArtefactRules
+
+    Returns
+    -------
+    mask : (n,) bool
+        True where the slot is an artefact.
+    artefacts : list of Artefact
+        The runs, in grid order.
+    """
+    values = np.asarray(values, dtype=float)
+    detached = _detachments(values, interval_minutes, rules)
+    rest = np.where(detached, np.nan, values)
+    spikes = _spikes(rest, rules)
+    found = sorted(_runs(detached, "detachment") + _runs(spikes, "spike"), key=lambda a: a.first_slot)
+    return detached | spikes, found

@@ -1,0 +1,257 @@
+"""CSV as thermometers and data pipelines write it.
+
+Separators, decimal commas, column names, units, time formats and time zones vary by device;
+:func:`read_csv` reads them all into :class:`~aqf.io.Recording` s, one per subject.
+
+Rules (decided, not guessed from content where a mistake would go unnoticed):
+
+* **separator**: of tab, ``;`` and ``,`` the one that occurs most often in the header line
+  (ties in that order); the header must name at least the time and value columns.
+* **decimal comma**: only with a ``;`` or tab separator, and only when value cells contain
+  ``,`` and none contains ``.`` (``36,5`` is 36.5; a file mixing both is refused). With a
+  ``,`` separator a decimal comma could only be quoted and is refused as not a number.
+* **time format**: given (``rfc3339`` by default), never inferred: an epoch number and a
+  wall time each get an error that names the ``time_format`` to give.
+* **missing values**: an empty cell, ``NA``, ``N/A``, ``NaN``, ``null`` (any case).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from itertools import groupby, repeat
+
+import numpy as np
+
+from ..errors import InputError, InputErrors
+from .artefacts import ArtefactRules
+from .grid import DEFAULT_TOLERANCE, MAX_SLOT_RATIO, MAX_SLOTS
+from .recording import ReadOptions, ReadResult, build_recording, read_subjects
+from .source import read_text
+from .timeparse import parse_times, zone_info
+from .units import ucum_unit
+
+__all__ = ["read_csv", "detect_separator", "uses_decimal_comma"]
+
+_MISSING = frozenset({"", "na", "n/a", "nan", "null"})
+_SEPARATORS = ("\t", ";", ",")
+
+
+def detect_separator(header: str) -> str:
+    """The separator of a CSV from its header line (see the module rules)."""
+    counts = [header.count(sep) for sep in _SEPARATORS]
+    best = max(counts)
+    if best == 0:
+        raise InputError("cannot find the separator: the header has no tab, ';' or ',' "
+                         f"(found {header[:80]!r})", field="csv")
+    return _SEPARATORS[counts.index(best)]
+
+
+def uses_decimal_comma(cells: list[str], separator: str) -> bool:
+    """Whether the value cells are written with a decimal comma (see the module rules)."""
+    if separator == ",":
+        return False
+    joined = "\x00".join(cells)
+    if "," not in joined:
+        return False
+    if "." in joined:
+        raise InputError("the value column mixes decimal points and decimal commas", field="csv")
+    return True
+
+
+def _split(lines: list[str], separator: str, width: int, line_numbers, quoted: bool) -> list[list[str]]:
+    """Columns of the data lines. Unquoted files at C speed, quoted ones by the csv module."""
+    if not quoted:
+        counts = list(map(str.count, lines, repeat(separator)))
+        if counts.count(width - 1) == len(counts):
+            flat = separator.join(lines).split(separator)
+            return [flat[j::width] for j in range(width)]
+    rows = list(csv.reader(io.StringIO("\n".join(lines)), delimiter=separator))
+    bad = [(f"line {line_numbers[i]}", f"malformed CSV: {len(r)} cells, the header has {width}")
+           for i, r in enumerate(rows) if len(r) != width]
+    if bad:
+        raise InputErrors(bad[:100], f"malformed CSV: {len(bad)} line(s) with the wrong number of cells; "
+                                     f"first: {bad[0][0]}: {bad[0][1]}")
+    return [list(col) for col in zip(*rows)] if rows else [[] for _ in range(width)]
+
+
+def _column(header: list[str], name: str, field: str, required: bool = True) -> int | None:
+    key = name.strip().lower()
+    if key in header:
+        return header.index(key)
+    if required:
+        raise InputError(f"the header has no {name!r} column (found {', '.join(header) or 'nothing'}); "
+                         f"give {field}=", field=field)
+    return None
+
+
+def _values(cells: list[str], decimal_comma: bool):
+    """Floats (NaN missing) and the (row, reason) of cells that are not numbers."""
+    if not decimal_comma:
+        try:  # the usual file: every cell a number, parsed in C
+            values = np.array(cells, dtype=float)
+        except ValueError:
+            pass
+        else:
+            if not np.isnan(values).any() and not np.isinf(values).any():
+                return values, []
+    stripped = [c.strip() for c in cells]
+    if decimal_comma:
+        stripped = [c.replace(",", ".") for c in stripped]
+    cleaned = ["nan" if c.lower() in _MISSING else c for c in stripped]
+    try:
+        values = np.array(cleaned, dtype=float)
+    except ValueError:
+        values = np.full(len(cleaned), np.nan)
+        bad = []
+        for i, c in enumerate(cleaned):
+            try:
+                values[i] = float(c)
+            except ValueError:
+                bad.append((i, f"{cells[i]!r} is not a number"))
+        return values, bad + [(int(i), "infinite value") for i in np.flatnonzero(np.isinf(values))]
+    return values, [(int(i), "infinite value") for i in np.flatnonzero(np.isinf(values))]
+
+
+def _groups(subjects: list[str] | None, n: int):
+    """(subject_id, row indices) in order of first appearance; ids as written (blank: None)."""
+    if subjects is None:
+        return [(None, np.arange(n))], np.zeros(n, dtype=np.int64)
+    runs: dict[str, list] = {}
+    position = 0
+    for label, run in groupby(subjects):  # runs of equal ids at C speed (files are mostly sorted)
+        length = len(list(run))
+        runs.setdefault(label.strip(), []).append(np.arange(position, position + length))
+        position += length
+    group_of_row = np.empty(n, dtype=np.int64)
+    out = []
+    for g, (label, parts) in enumerate(runs.items()):
+        rows = np.concatenate(parts)
+        group_of_row[rows] = g
+        out.append((label or None, rows))
+    return out, group_of_row
+
+
+def read_csv(source, *, time_column: str = "time", value_column: str = "temperature",
+             subject_column: str | None = None, unit: str | None = None, timezone: str | None = None,
+             time_format: str = "rfc3339", interval_minutes: float | None = None, resample: bool = False,
+             artefacts: str = "mark", artefact_rules: ArtefactRules | None = None,
+             tolerance: float = DEFAULT_TOLERANCE, max_slots: int = MAX_SLOTS,
+             max_slot_ratio: float = MAX_SLOT_RATIO) -> ReadResult:
+    """Read a CSV of body temperatures into one regular series per subject.
+
+    Parameters
+    ----------
+    source : path, bytes, str or file object
+        UTF-8 (with or without BOM) or UTF-16 with BOM. A ``str`` with a line break is the
+        CSV itself, one without a file path.
+    time_column, value_column : str
+        Header names (case-insensitive) of the timestamps and the temperatures.
+    subject_column : str, optional
+        Header name of the subject id; by default a ``subject_id`` column if there is one,
+        else the whole file is one series.
+    unit : str, optional
+        ``Cel``/``[degF]`` or a synonym (``C``, ``°C``, ``degC``, ``F``, ...); else a
+        ``unit`` column must give it.
+    timezone : str, optional
+        IANA zone: required with ``time_format="local"``; otherwise the zone the series is
+        shown in (default: the offset of its first timestamp, or UTC for epoch times).
+    time_format : {"rfc3339", "local", "epoch_s", "epoch_ms"}
+    interval_minutes : float, optional
+        tau; inferred from the timestamps when not given.
+    resample : bool
+        Average irregular samples onto the grid of ``interval_minutes``
+        (:func:`aqf.io.grid.resample_mean`) instead of refusing them.
+    artefacts : {"mark", "keep"}
+        Mark probe detachments and isolated spikes missing (:mod:`aqf.io.artefacts`), or keep them.
+    artefact_rules, tolerance, max_slots, max_slot_ratio
+        Thresholds; see :class:`~aqf.io.ArtefactRules` and :mod:`aqf.io.grid`.
+
+    Returns
+    -------
+    ReadResult
+        ``.recordings`` (one :class:`~aqf.io.Recording` per good subject, in order of first
+        appearance) and ``.errors`` (one :class:`~aqf.io.SubjectError` per subject that cannot
+        be read: bad rows, irregular sampling, ...).
+
+    Raises
+    ------
+    InputError
+        Problems of the whole file: encoding, separator, header, unknown options, a
+        malformed line (InputErrors listing them).
+    """
+    options = ReadOptions(interval_minutes, resample, artefacts, artefact_rules or ArtefactRules(), tolerance,
+                          max_slots, max_slot_ratio)
+    unit_given = ucum_unit(unit) if unit is not None else None
+    zone = zone_info(timezone) if timezone is not None else None
+    text = read_text(source, field="csv")
+    lines = text.splitlines()
+    line_numbers = None
+    if "" in lines or any(not line.strip() for line in lines[:1]):
+        keep = [i for i, line in enumerate(lines) if line.strip()]
+        lines = [lines[i] for i in keep]
+        line_numbers = np.array(keep, dtype=np.int64) + 1
+    if not lines:
+        raise InputError("empty CSV: no header and no rows", field="csv")
+    separator = detect_separator(lines[0])
+    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([lines[0]], delimiter=separator))]
+    if len(set(header)) != len(header):
+        raise InputError("malformed CSV: duplicate column names in the header", field="csv")
+    ti = _column(header, time_column, "time_column")
+    vi = _column(header, value_column, "value_column")
+    si = (_column(header, subject_column, "subject_column") if subject_column is not None
+          else _column(header, "subject_id", "subject_column", required=False))
+    ui = _column(header, "unit", "unit", required=False)
+    data = lines[1:]
+    if not data:
+        raise InputError("empty series: the CSV has a header but no rows", field="csv")
+    if line_numbers is None:
+        line_numbers = np.arange(2, len(data) + 2)
+    else:
+        line_numbers = line_numbers[1:]
+    columns = _split(data, separator, len(header), line_numbers, quoted='"' in text)
+    subjects, group_of_row = _groups(columns[si] if si is not None else None, len(data))
+    times = parse_times(columns[ti], time_format, timezone_name=timezone, groups=group_of_row)
+    value_cells = columns[vi]
+    values, bad_values = _values(value_cells, uses_decimal_comma(value_cells, separator))
+    row_problems: dict[int, list] = {}
+    for i, reason in times.bad:
+        row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{time_column}", reason))
+    for i, reason in bad_values:
+        row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{value_column}", reason))
+    unit_cells = columns[ui] if ui is not None else None
+    notes = tuple(times.notes)
+
+    def build(subject_id, part):
+        g, rows = part
+        problems = row_problems.get(g)
+        if problems:
+            problems.sort()
+            raise InputErrors([(f"line {line_numbers[i]}.{col}", reason) for i, col, reason in problems[:100]],
+                              f"{len(problems)} bad row(s); first: line {line_numbers[problems[0][0]]}: "
+                              f"{problems[0][2]}")
+        subject_unit = _subject_unit(unit_given, unit_cells, rows)
+        return build_recording(
+            subject_id, times.seconds[rows], times.offset_minutes[rows], values[rows], subject_unit, options,
+            zone=zone, where=time_column, notes=notes if time_format == "local" else (),
+            time_names=lambda i: f"line {line_numbers[rows[i]]}.{time_column}",
+            value_names=lambda i: f"line {line_numbers[rows[i]]}.{value_column}")
+
+    parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(subjects)]
+    recordings, errors = read_subjects(parts, build)
+    return ReadResult(tuple(recordings), tuple(errors))
+
+
+def _subject_unit(unit_given, unit_cells, rows) -> str:
+    if unit_cells is None:
+        if unit_given is None:
+            raise InputError("unit missing: give unit='Cel' or unit='[degF]' (or a 'unit' column)", field="unit")
+        return unit_given
+    found = {unit_cells[i].strip() for i in rows.tolist()}
+    codes = {ucum_unit(u, field="unit") for u in found}
+    if len(codes) > 1:
+        raise InputError(f"several units for one subject: {sorted(found)}", field="unit")
+    (code,) = codes
+    if unit_given is not None and unit_given != code:
+        raise InputError(f"unit {unit_given!r} contradicts the unit column {code!r}", field="unit")
+    return code
