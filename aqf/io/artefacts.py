@@ -6,11 +6,16 @@ Two kinds are recognised (values in Cel on the grid of interval tau):
   towards room temperature, far faster than a body cools, then stays low until the probe is
   reattached. A slot is part of a detachment when
 
-  - its value is below ``floor`` (default 34 Cel: below any core temperature of a person
-    who is not severely hypothermic, and below the usual skin-probe reading), or
+  - its value is below ``floor`` (default 34 Cel, mild hypothermia) *and* more than
+    ``min_drop`` below the median of the observed values within ``window_minutes``
+    (default 60) on either side: a probe reading the room, not a body that drifted slowly
+    below the floor (the paper's model at theta = (0.01, 0.3) goes below 34 Cel on 1.9 % of
+    simulated days, down to 33.7 Cel, always slowly), or
   - it starts a fall of at least ``min_drop`` (default 1 Cel) from the previous observed
     value at a rate above ``max_fall_rate`` (default 0.5 Cel/min), together with the slots
-    after it until the value is back within ``min_drop`` of the level before the fall.
+    after it until the value is back within ``min_drop`` of the level before the fall, or
+    has risen by ``min_drop`` from its trough and stopped rising fast (reattached and
+    settled, while the body itself moved on during a long detachment).
 
   The rate: the fastest core cooling reported in people is whole-body immersion in ice
   water for exertional heat stroke, 0.15-0.35 Cel/min (Casa et al., Exerc. Sport Sci. Rev.
@@ -49,9 +54,10 @@ class ArtefactRules:
     max_fall_rate: float = 0.5
     min_drop: float = 1.0
     spike: float = 1.0
+    window_minutes: float = 60.0
 
     def __post_init__(self):
-        for name in ("floor", "max_fall_rate", "min_drop", "spike"):
+        for name in ("floor", "max_fall_rate", "min_drop", "spike", "window_minutes"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value)) or (name != "floor" and value <= 0):
                 raise InputError(f"artefact rule {name} must be a finite positive number, got {value!r}",
@@ -87,8 +93,20 @@ def _runs(mask: np.ndarray, kind: str) -> list[Artefact]:
     return [Artefact(kind, int(a), int(b)) for a, b in zip(starts, ends)]
 
 
+def _below_floor(values: np.ndarray, interval_minutes: float, rules: ArtefactRules) -> np.ndarray:
+    low = values < rules.floor  # NaN compares False
+    if not low.any():
+        return low
+    half = max(1, int(round(rules.window_minutes / interval_minutes)))
+    padded = np.pad(values, half, constant_values=np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)[low]
+    local = np.nanmedian(windows, axis=1)
+    low[np.flatnonzero(low)] = values[low] < local - rules.min_drop
+    return low
+
+
 def _detachments(values: np.ndarray, interval_minutes: float, rules: ArtefactRules) -> np.ndarray:
-    mask = values < rules.floor  # NaN compares False
+    mask = _below_floor(values, interval_minutes, rules)
     idx = np.flatnonzero(np.isfinite(values))
     if len(idx) < 2:
         return mask
@@ -100,12 +118,22 @@ def _detachments(values: np.ndarray, interval_minutes: float, rules: ArtefactRul
     for k in onsets:  # few onsets: a loop over them, not over the samples
         if k < position:
             continue
-        level = v[k - 1] - rules.min_drop
-        back = np.flatnonzero(v[k:] >= level)
-        end = k + back[0] if len(back) else len(v)
+        end = _episode_end(v, k, v[k - 1] - rules.min_drop, rules.min_drop)
         mask[idx[k:end]] = True
         position = end
     return mask
+
+
+def _episode_end(v: np.ndarray, onset: int, level: float, min_drop: float) -> int:
+    """First sample after a detachment onset that reads the body again: back within
+    ``min_drop`` of the level before the fall, or risen by ``min_drop`` from the trough and
+    no longer rising fast (the probe reattached and settled while the body moved on)."""
+    trough = v[onset]
+    for j in range(onset + 1, len(v)):
+        if v[j] >= level or (v[j] - trough >= min_drop and v[j] - v[j - 1] < min_drop / 2):
+            return j
+        trough = min(trough, v[j])
+    return len(v)
 
 
 def _spikes(values: np.ndarray, rules: ArtefactRules) -> np.ndarray:
@@ -141,8 +169,7 @@ def find_artefacts(values, interval_minutes: float, rules: ArtefactRules = Artef
         The runs, in grid order.
     """
     values = np.asarray(values, dtype=float)
-    detached = _detachments(values, interval_minutes, rules)
-    rest = np.where(detached, np.nan, values)
-    spikes = _spikes(rest, rules)
+    spikes = _spikes(values, rules)  # first: the fall back from an upward spike is no detachment
+    detached = _detachments(np.where(spikes, np.nan, values), interval_minutes, rules)
     found = sorted(_runs(detached, "detachment") + _runs(spikes, "spike"), key=lambda a: a.first_slot)
     return detached | spikes, found

@@ -256,7 +256,7 @@ def _subject_times(subject: _Subject):
         ends.append(b)
     parsed = parse_times(starts, "rfc3339")
     seconds = parsed.seconds + np.asarray(subject.offsets_ms) / 1000.0
-    problems = [(subject.time_fields[i], reason + " (FHIR needs a full date-time with an offset here)")
+    problems = [(subject.time_fields[i], f"{starts[i]!r} is not a FHIR dateTime with a time of day and a UTC offset")
                 for i, reason in parsed.bad]
     with_end = [i for i, b in enumerate(ends) if b]
     if with_end:
@@ -318,13 +318,12 @@ def read_fhir(source, *, timezone: str | None = None, interval_minutes: float | 
         _observation(resource, path, subjects.setdefault(subject_id, _Subject()))
 
     def build(subject_id, subject: _Subject):
-        if subject.problems:
-            raise_problems(subject.problems)
-        if not subject.times:
-            raise InputError("no body-temperature sample (all skipped)", field="entry")
-        seconds, offsets, problems = _subject_times(subject)
+        seconds, offsets, time_problems = _subject_times(subject)
+        problems = sorted(subject.problems + time_problems, key=_entry_index)
         if problems:
             raise_problems(problems)
+        if not subject.times:
+            raise InputError("no body-temperature sample (all skipped)", field="entry")
         record = build_recording(
             subject_id, seconds, offsets, np.asarray(subject.values), "Cel", options, zone=zone, where="entry",
             sort=True, skipped=subject.skipped, time_names=subject.time_fields.__getitem__,
@@ -336,6 +335,11 @@ def read_fhir(source, *, timezone: str | None = None, interval_minutes: float | 
     for subject in subjects.values():
         skipped.extend(subject.skipped)
     return ReadResult(tuple(recordings), tuple(errors), tuple(skipped))
+
+
+def _entry_index(problem) -> int:
+    path = problem[0]
+    return int(path[6:path.index("]")]) if path.startswith("entry[") else 0
 
 
 def raise_problems(problems):
