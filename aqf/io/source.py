@@ -38,13 +38,12 @@ def decode(data: bytes, field: str = "file") -> str:
             except UnicodeDecodeError as e:
                 raise InputError(f"the file starts with a {name} byte-order mark but is not valid {name} "
                                  f"(byte {e.start})", field=field) from None
+    if b"\x00" in data[:4096]:  # text has no NUL bytes; UTF-16 of ASCII is half NULs
+        raise InputError("the file looks like UTF-16 without a byte-order mark (it has NUL bytes); save it as "
+                         "UTF-8 or UTF-16 with BOM", field=field)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
-        sample = data[:4096]
-        if sample and sample.count(0) > len(sample) // 4:
-            raise InputError("the file looks like UTF-16 without a byte-order mark; save it as UTF-8 "
-                             "or UTF-16 with BOM", field=field) from None
         bad = data[e.start]
         raise InputError(f"the file is not UTF-8 (byte 0x{bad:02x} at offset {e.start}; Latin-1 or Windows-1252?); "
                          "use UTF-8 (with or without BOM) or UTF-16 with BOM", field=field) from None
