@@ -169,6 +169,10 @@ def find_artefacts(values, interval_minutes: float, rules: ArtefactRules = Artef
         The runs, in grid order.
     """
     values = np.asarray(values, dtype=float)
+    observed = values[np.isfinite(values)]
+    jumps = np.abs(observed[1:] - observed[:-1])
+    if not (observed < rules.floor).any() and not (jumps >= min(rules.min_drop, rules.spike)).any():
+        return np.zeros(len(values), dtype=bool), []  # the usual series: nothing near any rule
     spikes = _spikes(values, rules)  # first: the fall back from an upward spike is no detachment
     detached = _detachments(np.where(spikes, np.nan, values), interval_minutes, rules)
     found = sorted(_runs(detached, "detachment") + _runs(spikes, "spike"), key=lambda a: a.first_slot)

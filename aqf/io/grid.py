@@ -87,8 +87,10 @@ def _raise_items(cls, items, summary):
 
 def check_order(offsets: np.ndarray, names: Callable[[int], str]) -> None:
     """IrregularSamplingError listing every duplicated or decreasing timestamp."""
-    steps = np.diff(offsets)
-    bad = np.flatnonzero(steps <= 0) + 1
+    steps = offsets[1:] - offsets[:-1]
+    if (steps > 0).all():
+        return
+    bad = (steps <= 0).nonzero()[0] + 1
     if len(bad):
         items = [(names(i), f"duplicate timestamp (same as {names(i - 1)})" if steps[i - 1] == 0
                   else f"timestamps not increasing: earlier than {names(i - 1)}") for i in bad]
@@ -136,7 +138,7 @@ def place_on_grid(offsets_minutes, *, interval_minutes: float | None = None,
         interval, origin = float(interval_minutes), 0.0
         slots = np.rint(offsets / interval).astype(np.int64)
     tol = tolerance * interval
-    off_grid = np.flatnonzero(np.abs(offsets - origin - slots * interval) > tol)
+    off_grid = (np.abs(offsets - origin - slots * interval) > tol).nonzero()[0]
     if len(off_grid):
         prev = np.r_[0.0, offsets[:-1]]
         items = [(names(i), f"{offsets[i] - prev[i]:.3g} min after the previous sample: not a whole multiple "
@@ -144,7 +146,7 @@ def place_on_grid(offsets_minutes, *, interval_minutes: float | None = None,
         _raise_items(IrregularSamplingError, items,
                      f"irregular sampling: {len(off_grid)} of {n} timestamps are off the regular {interval:g} min "
                      f"grid by more than {tol:.3g} min")
-    same = np.flatnonzero(np.diff(slots) == 0) + 1
+    same = ((slots[1:] - slots[:-1]) == 0).nonzero()[0] + 1
     if len(same):
         items = [(names(i), f"falls on the same {interval:g} min slot as {names(i - 1)}") for i in same]
         _raise_items(IrregularSamplingError, items, "irregular sampling: two samples in one slot")
@@ -164,8 +166,24 @@ def infer_grid(offsets, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, fl
     Off-grid samples are left for the caller to report.
     """
     offsets = np.asarray(offsets, dtype=float)
-    steps = np.diff(offsets)
-    median = np.sort(steps)[len(steps) // 2]
+    steps = offsets[1:] - offsets[:-1]
+    low, high = steps.min(), steps.max()
+    if high - low <= 1e-9 * high:
+        # equal steps (a device clock without jitter): every rule below gives the step itself,
+        # the slots 0..n-1 and origin 0, so skip to the rounding
+        interval, origin, slots = float(steps.mean()), 0.0, np.arange(len(offsets))
+    else:
+        interval, origin, slots = _fit_grid(offsets, steps, tolerance)
+    for unit in (1.0, 1.0 / 6.0, 1.0 / 60.0, 1.0 / 60000.0):  # minutes, 10 s, seconds, milliseconds
+        nice = round(interval / unit) * unit
+        if nice > 0 and abs(nice - interval) * max(int(slots[-1]), 1) <= 0.25 * tolerance * interval:
+            return nice, origin, slots
+    return round(interval * 60000.0) / 60000.0, origin, slots
+
+
+def _fit_grid(offsets, steps, tolerance):
+    """Interval, origin and slots of jittered samples (the first stages of :func:`infer_grid`)."""
+    median = np.partition(steps, len(steps) // 2)[len(steps) // 2]
     multiple = np.rint(steps / median)
     used = (multiple >= 1) & (multiple <= 3) & (np.abs(steps - multiple * median) <= tolerance * median)
     d_used, m_used = steps[used], multiple[used]
@@ -192,18 +210,16 @@ def infer_grid(offsets, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, fl
         if var > 0:
             interval = float(((ks - km) * (ts - tm)).sum()) / var
             origin = tm - interval * km
-    for unit in (1.0, 1.0 / 6.0, 1.0 / 60.0, 1.0 / 60000.0):  # minutes, 10 s, seconds, milliseconds
-        nice = round(interval / unit) * unit
-        if nice > 0 and abs(nice - interval) * max(int(slots[-1]), 1) <= 0.25 * tolerance * interval:
-            return nice, origin, slots
-    return round(interval * 60000.0) / 60000.0, origin, slots
+    return interval, origin, slots
 
 
 def _slots_from_anchor(offsets, steps, interval, tolerance):
     """Slot of each sample counted from the last on-grid sample; the on-grid indices."""
     multiple = np.maximum(1, np.rint(steps / interval)).astype(np.int64)
-    if np.all(np.abs(steps - multiple * interval) <= tolerance * interval):  # the usual case, at numpy speed
-        return np.r_[0, np.cumsum(multiple)], np.arange(len(offsets))
+    if (np.abs(steps - multiple * interval) <= tolerance * interval).all():  # the usual case, at numpy speed
+        slots = np.zeros(len(offsets), dtype=np.int64)
+        np.cumsum(multiple, out=slots[1:])
+        return slots, np.arange(len(offsets))
     slots, regular = [0], [0]
     anchor = 0
     for i in range(1, len(offsets)):
@@ -286,4 +302,4 @@ def resample_mean(seconds, values, interval_minutes: float, *, max_slots: int = 
 def count_gaps(values: np.ndarray) -> int:
     """Number of runs of consecutive missing slots."""
     missing = np.isnan(values)
-    return int(np.count_nonzero(missing & ~np.r_[False, missing[:-1]]))
+    return int(missing[0]) + int(np.count_nonzero(missing[1:] & ~missing[:-1])) if len(missing) else 0

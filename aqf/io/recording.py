@@ -201,7 +201,7 @@ def _format_offset(minutes: float) -> str:
 
 
 def _offset_notes(seconds: np.ndarray, offsets: np.ndarray) -> list[str]:
-    change = np.flatnonzero(np.diff(offsets) != 0) + 1
+    change = ((offsets[1:] != offsets[:-1]) & np.isfinite(offsets[1:])).nonzero()[0] + 1
     return [f"UTC offset changes from {_format_offset(offsets[i - 1])} to {_format_offset(offsets[i])} at "
             f"{utc_datetime(seconds[i]).isoformat()} (daylight saving); the grid runs on in UTC"
             for i in change[:20]]
