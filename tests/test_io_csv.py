@@ -223,3 +223,15 @@ def test_values_out_of_range_and_artefact_floor():
     kept = read_csv("time,temperature\n2024-03-01T00:00:00Z,36.5\n2024-03-01T00:05:00Z,24.0\n", unit="Cel",
                     artefacts="keep")
     assert kept.errors[0].field == "line 3.temperature"
+
+
+def test_quoted_cells_and_interleaved_subjects():
+    text = ('"subject_id","time","temperature"\r\n'
+            '"A","2024-03-01T00:00:00Z","36.5"\r\n"B","2024-03-01T00:00:00Z","37.0"\r\n'
+            '"A","2024-03-01T00:05:00Z","36.6"\r\n"B","2024-03-01T00:05:00Z","37.1"\r\n')
+    a, b = read_csv(text, unit="Cel")
+    assert (a.subject_id, b.subject_id) == ("A", "B")
+    assert a.values == pytest.approx([36.5, 36.6]) and b.values == pytest.approx([37.0, 37.1])
+    with pytest.raises(InputErrors) as e:
+        read_csv('time,temperature\n"2024-03-01T00:00:00Z",36.5,extra\n', unit="Cel")
+    assert e.value.field == "line 2"

@@ -28,7 +28,7 @@ from .artefacts import ArtefactRules
 from .grid import DEFAULT_TOLERANCE, MAX_SLOT_RATIO, MAX_SLOTS
 from .recording import ReadOptions, ReadResult, build_recording, read_subjects
 from .source import read_text
-from .timeparse import parse_times, zone_info
+from .timeparse import dst_notes, parse_times, zone_info
 from .units import ucum_unit
 
 __all__ = ["read_csv", "detect_separator", "uses_decimal_comma"]
@@ -220,7 +220,6 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     for i, reason in bad_values:
         row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{value_column}", reason))
     unit_cells = columns[ui] if ui is not None else None
-    notes = tuple(times.notes)
 
     def build(subject_id, part):
         g, rows = part
@@ -233,7 +232,8 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
         subject_unit = _subject_unit(unit_given, unit_cells, rows)
         return build_recording(
             subject_id, times.seconds[rows], times.offset_minutes[rows], values[rows], subject_unit, options,
-            zone=zone, where=time_column, notes=notes if time_format == "local" else (),
+            zone=zone, where=time_column,
+            notes=dst_notes(times.fold[rows], zone.key) if times.fold is not None else (),
             time_names=lambda i: f"line {line_numbers[rows[i]]}.{time_column}",
             value_names=lambda i: f"line {line_numbers[rows[i]]}.{value_column}")
 

@@ -2,10 +2,11 @@
 
 Read with the standard ``json`` module into plain dicts and checked here, element by
 element, with the path of every offending element (``entry[3].resource.valueQuantity.code``).
-A maintained model library was measured for the job: ``fhir.resources`` 8.3.0 (pydantic 2,
-its R4B models; it has no R4 package for pydantic 2) validates a 100 000-Observation
-collection Bundle in 51 s on the development machine, against about 1 s for this reader
-(json.loads included): too slow for a cohort upload, and it would add two dependencies.
+A maintained model library was measured for the job: ``fhir.resources`` 8.3.0 (pydantic 2;
+its R4B models, as it has no R4 package for pydantic 2) takes 25.5 s of CPU to validate a
+100 000-Observation collection Bundle (``Bundle.model_validate_json``), this reader 3.2 s
+of which ``json.loads`` is 1.6 s (same machine, same Bundle): eight times slower for a
+cohort upload, and two more dependencies, so the plain-dict reader is kept.
 
 What is read
 ------------

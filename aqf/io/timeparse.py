@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["ParsedTimes", "parse_times", "zone_info", "TIME_FORMATS"]
+__all__ = ["ParsedTimes", "parse_times", "dst_notes", "zone_info", "TIME_FORMATS"]
 
 TIME_FORMATS = ("rfc3339", "local", "epoch_s", "epoch_ms")
 
@@ -45,14 +45,28 @@ class ParsedTimes:
         The UTC offset each time was written with (local: the zone's offset), NaN if none.
     bad : list of (int, str)
         (row index, reason) of every row that is not a time of the format.
-    notes : list of str
-        Daylight-saving events met (local times only).
+    fold : (n,) int8 or None
+        Local times only: 0 an ordinary wall time, 1 in a daylight-saving gap, 2 the first
+        and 3 the second occurrence of a repeated wall time.
     """
 
     seconds: np.ndarray
     offset_minutes: np.ndarray
     bad: list
-    notes: list
+    fold: np.ndarray | None = None
+
+
+def dst_notes(fold: np.ndarray, zone_name: str) -> list[str]:
+    """Words for the skipped and repeated wall times among ``fold`` (see :class:`ParsedTimes`)."""
+    counts = np.bincount(fold, minlength=4)
+    notes = []
+    if counts[1]:
+        notes.append(f"{counts[1]} wall time(s) fall in a daylight-saving gap of {zone_name} (the clock "
+                     "skipped them); read with the offset before the change")
+    if counts[2] or counts[3]:
+        notes.append(f"{counts[2] + counts[3]} wall time(s) fall in the repeated hour of {zone_name}: "
+                     f"{counts[2]} read as the first, {counts[3]} as the second occurrence")
+    return notes
 
 
 def zone_info(name: str, field: str = "timezone") -> ZoneInfo:
@@ -260,14 +274,9 @@ def _local_to_utc(wall: np.ndarray, zone: ZoneInfo, order_groups: np.ndarray | N
     utc[finite] = w - offset
     offsets = np.full(len(wall), np.nan)
     offsets[finite] = offset / 60.0
-    notes = []
-    if gap.any():
-        notes.append(f"{int(gap.sum())} wall time(s) fall in a daylight-saving gap of {zone.key} (the clock "
-                     "skipped them); read with the offset before the change")
-    if repeated.any():
-        notes.append(f"{int(repeated.sum())} wall time(s) fall in the repeated hour of {zone.key}: "
-                     f"{int((repeated & ~second).sum())} read as the first, {int(second.sum())} as the second occurrence")
-    return utc, offsets, notes
+    fold = np.zeros(len(wall), dtype=np.int8)
+    fold[finite] = np.where(gap, 1, np.where(repeated, np.where(second, 3, 2), 0))
+    return utc, offsets, fold
 
 
 def parse_times(strings: list[str], time_format: str, *, timezone_name=None,
@@ -290,7 +299,7 @@ def parse_times(strings: list[str], time_format: str, *, timezone_name=None,
     if time_format not in TIME_FORMATS:
         raise InputError(f"unknown time_format {time_format!r}; use one of {', '.join(TIME_FORMATS)}",
                          field="time_format")
-    notes: list[str] = []
+    fold = None
     if time_format == "rfc3339":
         seconds, offsets, bad = _parse_layout(strings, _RFC3339, with_offset=True)
     elif time_format == "local":
@@ -299,10 +308,10 @@ def parse_times(strings: list[str], time_format: str, *, timezone_name=None,
                              field="timezone")
         zone = zone_info(timezone_name)
         wall, _, bad = _parse_layout(strings, _LOCAL, with_offset=False)
-        seconds, offsets, notes = _local_to_utc(wall, zone, groups)
+        seconds, offsets, fold = _local_to_utc(wall, zone, groups)
     else:
         seconds, offsets, bad = _parse_epoch(strings, 1.0 if time_format == "epoch_s" else 1e-3)
-    return ParsedTimes(seconds, offsets, bad, notes)
+    return ParsedTimes(seconds, offsets, bad, fold)
 
 
 def utc_datetime(seconds: float) -> datetime:
