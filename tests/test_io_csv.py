@@ -235,3 +235,13 @@ def test_quoted_cells_and_interleaved_subjects():
     with pytest.raises(InputErrors) as e:
         read_csv('time,temperature\n"2024-03-01T00:00:00Z",36.5,extra\n', unit="Cel")
     assert e.value.field == "line 2"
+
+
+def test_times_outside_the_calendar_are_refused():
+    text = "t,v\n1e300,36.5\n2e300,36.6\n"
+    result = read_csv(text, time_column="t", value_column="v", unit="C", time_format="epoch_s", interval_minutes=5)
+    assert result.errors[0].field == "t" and "1-9999" in result.errors[0].reason
+    for bad in (float("inf"), 1e9, 0.0, -5.0):
+        with pytest.raises(InputError) as e:
+            read_csv("time,temperature\n2024-03-01T00:00:00Z,36.5\n", unit="C", interval_minutes=bad)
+        assert e.value.field == "interval_minutes"

@@ -237,6 +237,9 @@ def build_recording(subject_id, seconds, offsets_minutes, raw_values, unit: str,
         names_t, names_v = time_names, value_names
         time_names = lambda i: names_t(int(order[i]))  # noqa: E731
         value_names = lambda i: names_v(int(order[i]))  # noqa: E731
+    if len(seconds) and not (_FIRST_SECOND <= seconds.min() and seconds.max() <= _LAST_SECOND):
+        raise InputError("the series does not lie within the years 1-9999 (check the time column and "
+                         "the time_format)", field=where)
     cel = to_celsius(raw, unit)
     _check_range(cel, raw, unit, value_names, lower=options.artefacts == "keep")
     resampled_from = counts = None
@@ -260,6 +263,7 @@ def build_recording(subject_id, seconds, offsets_minutes, raw_values, unit: str,
                         max_slot_ratio=options.max_slot_ratio, field=where)
         values = grid_values(placement.slots, cel, placement.size)
         start_s = seconds[0] + placement.origin_minutes * 60.0
+    _check_calendar(start_s, interval, len(values), where)
     found: list[Artefact] = []
     if options.artefacts == "mark":
         mask, found = find_artefacts(values, interval, options.artefact_rules)
@@ -290,6 +294,16 @@ def build_recording(subject_id, seconds, offsets_minutes, raw_values, unit: str,
         artefacts=tuple(found),
         skipped=tuple(skipped),
     )
+
+
+#: 0001-01-01T00:00:00Z and 9999-12-31T23:59:59Z in seconds since the epoch: the datetime range
+_FIRST_SECOND, _LAST_SECOND = -62135596800.0, 253402300799.0
+
+
+def _check_calendar(start_s: float, interval: float, size: int, where: str) -> None:
+    end_s = start_s + interval * 60.0 * (size - 1)
+    if not (_FIRST_SECOND <= start_s and end_s <= _LAST_SECOND):
+        raise InputError("the grid does not lie within the years 1-9999", field=where)
 
 
 def _check_range(cel, raw, unit, names, *, lower: bool):
