@@ -213,8 +213,10 @@ def test_resampled_jitter_gives_the_regular_theta_within_noise():
     rec = read_csv("\n".join(rows), unit="Cel", interval_minutes=5.0, resample=True, artefacts="keep").one()
     regular = aqf.identify(model, z).theta
     resampled = aqf.identify(model, np.asarray(rec.values)).theta
-    # one seed: both within the Monte-Carlo spread of the AQF at this length (docs/accuracy.md, p90 ~ 0.45)
-    assert np.all(np.abs(np.log(resampled / regular)) < 0.7), (regular, resampled)
+    # Seeds 11-13 give |log ratio| <= 0.21 (sigma is higher: slot means carry less noise than the
+    # paper's R assumes). 0.4 is inside the AQF's own seed-to-seed spread of one fit (median
+    # theta error 0.18, p90 0.45 in docs/accuracy.md) and far below a wrong grid (tau off by 2x).
+    assert np.all(np.abs(np.log(resampled / regular)) < 0.4), (regular, resampled)
 
 
 def test_values_out_of_range_and_artefact_floor():

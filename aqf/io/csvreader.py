@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+from dataclasses import dataclass
 from itertools import groupby, repeat
 
 import numpy as np
@@ -184,36 +185,13 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
                           max_slots, max_slot_ratio)
     unit_given = ucum_unit(unit) if unit is not None else None
     zone = zone_info(timezone) if timezone is not None else None
-    text = read_text(source, field="csv")
-    lines = text.splitlines()
-    line_numbers = None
-    if "" in lines or any(not line.strip() for line in lines[:1]):
-        keep = [i for i, line in enumerate(lines) if line.strip()]
-        lines = [lines[i] for i in keep]
-        line_numbers = np.array(keep, dtype=np.int64) + 1
-    if not lines:
-        raise InputError("empty CSV: no header and no rows", field="csv")
-    separator = detect_separator(lines[0])
-    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([lines[0]], delimiter=separator))]
-    if len(set(header)) != len(header):
-        raise InputError("malformed CSV: duplicate column names in the header", field="csv")
-    ti = _column(header, time_column, "time_column")
-    vi = _column(header, value_column, "value_column")
-    si = (_column(header, subject_column, "subject_column") if subject_column is not None
-          else _column(header, "subject_id", "subject_column", required=False))
-    ui = _column(header, "unit", "unit", required=False)
-    data = lines[1:]
-    if not data:
-        raise InputError("empty series: the CSV has a header but no rows", field="csv")
-    if line_numbers is None:
-        line_numbers = np.arange(2, len(data) + 2)
-    else:
-        line_numbers = line_numbers[1:]
-    columns = _split(data, separator, len(header), line_numbers, quoted='"' in text)
-    subjects, group_of_row = _groups(columns[si] if si is not None else None, len(data))
-    times = parse_times(columns[ti], time_format, timezone_name=timezone, groups=group_of_row)
-    value_cells = columns[vi]
-    values, bad_values = _values(value_cells, uses_decimal_comma(value_cells, separator))
+    table = _table(read_text(source, field="csv"), time_column, value_column, subject_column)
+    columns, line_numbers = table.columns, table.line_numbers
+    si, ui = table.subject, table.unit
+    subjects, group_of_row = _groups(columns[si] if si is not None else None, len(line_numbers))
+    times = parse_times(columns[table.time], time_format, timezone_name=timezone, groups=group_of_row)
+    value_cells = columns[table.value]
+    values, bad_values = _values(value_cells, uses_decimal_comma(value_cells, table.separator))
     row_problems: dict[int, list] = {}
     for i, reason in times.bad:
         row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{time_column}", reason))
@@ -240,6 +218,44 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(subjects)]
     recordings, errors = read_subjects(parts, build)
     return ReadResult(tuple(recordings), tuple(errors))
+
+
+@dataclass(frozen=True)
+class _Table:
+    """The cells of a CSV by column, with the positions of the columns that matter."""
+
+    separator: str
+    columns: list
+    line_numbers: np.ndarray  # of each data row in the file, from 1
+    time: int
+    value: int
+    subject: int | None
+    unit: int | None
+
+
+def _table(text: str, time_column: str, value_column: str, subject_column: str | None) -> _Table:
+    """Split a CSV text into columns; the header names the ones read (see the module rules)."""
+    lines = text.splitlines()
+    line_numbers = np.arange(1, len(lines) + 1)
+    if "" in lines or (lines and not lines[0].strip()):
+        keep = [i for i, line in enumerate(lines) if line.strip()]
+        lines = [lines[i] for i in keep]
+        line_numbers = line_numbers[keep]
+    if not lines:
+        raise InputError("empty CSV: no header and no rows", field="csv")
+    separator = detect_separator(lines[0])
+    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([lines[0]], delimiter=separator))]
+    if len(set(header)) != len(header):
+        raise InputError("malformed CSV: duplicate column names in the header", field="csv")
+    ti = _column(header, time_column, "time_column")
+    vi = _column(header, value_column, "value_column")
+    si = (_column(header, subject_column, "subject_column") if subject_column is not None
+          else _column(header, "subject_id", "subject_column", required=False))
+    ui = _column(header, "unit", "unit", required=False)
+    if len(lines) == 1:
+        raise InputError("empty series: the CSV has a header but no rows", field="csv")
+    columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
+    return _Table(separator, columns, line_numbers[1:], ti, vi, si, ui)
 
 
 def _subject_unit(unit_given, unit_cells, rows) -> str:

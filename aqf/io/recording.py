@@ -242,27 +242,7 @@ def build_recording(subject_id, seconds, offsets_minutes, raw_values, unit: str,
                          "the time_format)", field=where)
     cel = to_celsius(raw, unit)
     _check_range(cel, raw, unit, value_names, lower=options.artefacts == "keep")
-    resampled_from = counts = None
-    try:
-        placement = place_on_grid((seconds - seconds[0]) / 60.0 if len(seconds) else seconds,
-                                  interval_minutes=options.interval_minutes, tolerance=options.tolerance,
-                                  names=time_names, where=where)
-    except IrregularSamplingError:
-        if not options.resample:
-            raise
-        if options.interval_minutes is None:
-            raise InputError("irregular sampling: resampling needs the model grid's interval_minutes",
-                             field="interval_minutes") from None
-        start_s, values, counts = resample_mean(seconds, cel, options.interval_minutes, max_slots=options.max_slots,
-                                                max_slot_ratio=options.max_slot_ratio, field=where)
-        interval = float(options.interval_minutes)
-        resampled_from = int(np.isfinite(cel).sum())
-    else:
-        interval = placement.interval_minutes
-        check_grid_size(placement.size, int(np.isfinite(cel).sum()), interval, max_slots=options.max_slots,
-                        max_slot_ratio=options.max_slot_ratio, field=where)
-        values = grid_values(placement.slots, cel, placement.size)
-        start_s = seconds[0] + placement.origin_minutes * 60.0
+    start_s, interval, values, resampled_from, counts = _to_grid(seconds, cel, options, time_names, where)
     _check_calendar(start_s, interval, len(values), where)
     found: list[Artefact] = []
     if options.artefacts == "mark":
@@ -294,6 +274,33 @@ def build_recording(subject_id, seconds, offsets_minutes, raw_values, unit: str,
         artefacts=tuple(found),
         skipped=tuple(skipped),
     )
+
+
+def _to_grid(seconds, cel, options: ReadOptions, time_names, where):
+    """(start seconds, tau, grid values, resampled_from, samples per slot): placed on the
+    regular grid, or averaged onto it when irregular and ``options.resample``."""
+    resampled_from = counts = None
+    try:
+        placement = place_on_grid((seconds - seconds[0]) / 60.0 if len(seconds) else seconds,
+                                  interval_minutes=options.interval_minutes, tolerance=options.tolerance,
+                                  names=time_names, where=where)
+    except IrregularSamplingError:
+        if not options.resample:
+            raise
+        if options.interval_minutes is None:
+            raise InputError("irregular sampling: resampling needs the model grid's interval_minutes",
+                             field="interval_minutes") from None
+        start_s, values, counts = resample_mean(seconds, cel, options.interval_minutes, max_slots=options.max_slots,
+                                                max_slot_ratio=options.max_slot_ratio, field=where)
+        interval = float(options.interval_minutes)
+        resampled_from = int(np.isfinite(cel).sum())
+    else:
+        interval = placement.interval_minutes
+        check_grid_size(placement.size, int(np.isfinite(cel).sum()), interval, max_slots=options.max_slots,
+                        max_slot_ratio=options.max_slot_ratio, field=where)
+        values = grid_values(placement.slots, cel, placement.size)
+        start_s = seconds[0] + placement.origin_minutes * 60.0
+    return start_s, interval, values, resampled_from, counts
 
 
 #: 0001-01-01T00:00:00Z and 9999-12-31T23:59:59Z in seconds since the epoch: the datetime range
