@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aqf.errors import InputError
+from aqf.errors import InputError, InputErrors
 from aqf.io import BODY_TEMPERATURE_LOINC, read_fhir
 
 DATA = Path(__file__).parent / "data"
@@ -50,6 +50,9 @@ def test_invalid_entries_are_listed_by_index_and_path():
                                            "entry[2].resource.valueQuantity.value",
                                            "entry[3].resource.effectiveDateTime"]
     assert "'K'" in delta.items[0][1]
+    with pytest.raises(InputErrors) as e:
+        result.raise_errors()
+    assert e.value.field == "entry[1].resource.valueQuantity.code" and len(e.value.items) == 3
 
 
 def test_document_level_errors():

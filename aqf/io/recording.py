@@ -153,6 +153,14 @@ class ReadResult:
     def __len__(self) -> int:
         return len(self.recordings)
 
+    def raise_errors(self) -> None:
+        """Raise one InputErrors listing every (field, reason) of every refused subject, if any
+        (for callers that accept a file only whole)."""
+        if self.errors:
+            items = [item for error in self.errors for item in error.items]
+            raise InputErrors(items, f"{len(self.errors)} subject(s) cannot be read; {len(items)} problem(s), "
+                                     f"first: {items[0][0]}: {items[0][1]}")
+
     def one(self) -> Recording:
         """The only series; raises its error when it could not be read, InputError if several."""
         if self.errors and not self.recordings and len(self.errors) == 1:
