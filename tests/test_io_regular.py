@@ -73,3 +73,13 @@ def test_arrays_of_times_and_values():
     with pytest.raises(InputError):
         as_regular((stamps, [36.0, 36.1]))
     assert as_regular((stamps, [36.0, 36.1]), tz="UTC")[1] == 5.0
+
+
+def test_the_readers_do_not_import_pandas():
+    import subprocess
+    import sys
+
+    code = "import sys, aqf.io; aqf.io.read_csv('time,temperature\\n2024-03-01T00:00:00Z,36.5\\n', unit='C', " \
+           "interval_minutes=5); print('pandas' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
