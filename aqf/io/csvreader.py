@@ -115,9 +115,10 @@ def _values(cells: list[str], decimal_comma: bool):
 
 
 def _groups(subjects: list[str] | None, n: int):
-    """(subject_id, row indices) in order of first appearance; ids as written (blank: None)."""
+    """(subject_id, rows: a slice, or indices when a subject comes in several runs) in order of first
+    appearance; ids as written (blank: None)."""
     if subjects is None:
-        return [(None, np.arange(n))], np.zeros(n, dtype=np.int64)
+        return [(None, slice(0, n))], np.zeros(n, dtype=np.int64)
     runs: dict[str, list] = {}
     position = 0
     for label, run in groupby(subjects):  # runs of equal ids at C speed (files are mostly sorted)
@@ -127,7 +128,8 @@ def _groups(subjects: list[str] | None, n: int):
     group_of_row = np.empty(n, dtype=np.int64)
     out = []
     for g, (label, parts) in enumerate(runs.items()):
-        rows = np.concatenate(parts)
+        # one run (a sorted file): a slice, so the columns are views, not copies
+        rows = slice(int(parts[0][0]), int(parts[0][-1]) + 1) if len(parts) == 1 else np.concatenate(parts)
         group_of_row[rows] = g
         out.append((label or None, rows))
     return out, group_of_row
@@ -212,8 +214,8 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
             subject_id, times.seconds[rows], times.offset_minutes[rows], values[rows], subject_unit, options,
             zone=zone, where=time_column,
             notes=dst_notes(times.fold[rows], zone.key) if times.fold is not None else (),
-            time_names=lambda i: f"line {line_numbers[rows[i]]}.{time_column}",
-            value_names=lambda i: f"line {line_numbers[rows[i]]}.{value_column}")
+            time_names=lambda i: f"line {line_numbers[rows][i]}.{time_column}",
+            value_names=lambda i: f"line {line_numbers[rows][i]}.{value_column}")
 
     parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(subjects)]
     recordings, errors = read_subjects(parts, build)
@@ -263,7 +265,7 @@ def _subject_unit(unit_given, unit_cells, rows) -> str:
         if unit_given is None:
             raise InputError("unit missing: give unit='Cel' or unit='[degF]' (or a 'unit' column)", field="unit")
         return unit_given
-    found = {unit_cells[i].strip() for i in rows.tolist()}
+    found = {u.strip() for u in (unit_cells[rows] if isinstance(rows, slice) else [unit_cells[i] for i in rows])}
     codes = {ucum_unit(u, field="unit") for u in found}
     if len(codes) > 1:
         raise InputError(f"several units for one subject: {sorted(found)}", field="unit")

@@ -171,7 +171,7 @@ def infer_grid(offsets, tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, fl
     if high - low <= 1e-9 * high:
         # equal steps (a device clock without jitter): every rule below gives the step itself,
         # the slots 0..n-1 and origin 0, so skip to the rounding
-        interval, origin, slots = float(steps.mean()), 0.0, np.arange(len(offsets))
+        interval, origin, slots = 0.5 * float(low + high), 0.0, np.arange(len(offsets))
     else:
         interval, origin, slots = _fit_grid(offsets, steps, tolerance)
     for unit in (1.0, 1.0 / 6.0, 1.0 / 60.0, 1.0 / 60000.0):  # minutes, 10 s, seconds, milliseconds
@@ -249,6 +249,8 @@ def check_grid_size(size: int, n_observed: int, interval_minutes: float, *, max_
 
 def grid_values(slots: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
     """(size,) values with ``values[i]`` at ``slots[i]`` and NaN elsewhere."""
+    if size == len(values):  # no gap: slots are 0..n-1
+        return np.array(values, dtype=float)
     grid = np.full(size, np.nan)
     grid[slots] = values
     return grid

@@ -325,8 +325,9 @@ def _check_range(cel, raw, unit, names, *, lower: bool):
     """InputErrors for values no thermometer on a person reads (below only with artefacts kept:
     marking turns low values into detachments)."""
     lo, hi = PHYSIOLOGICAL_RANGE_CEL
-    bad = (cel > hi) | ((cel < lo) if lower else False)  # NaN compares False
-    idx = np.flatnonzero(bad)
+    if not (cel > hi).any() and not (lower and (cel < lo).any()):  # NaN compares False
+        return
+    idx = ((cel > hi) | ((cel < lo) if lower else False)).nonzero()[0]
     if len(idx):
         def reason(i):
             conv = "" if unit == "Cel" else f" ({raw[i]:g} {unit} = {cel[i]:.2f} Cel)"
