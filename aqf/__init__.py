@@ -11,6 +11,7 @@ The library stands on its own (no service needed)::
 from .errors import (
     AqfError,
     InputError,
+    InputErrors,
     NotPositiveDefiniteError,
     ParameterDomainError,
     SeriesTooShortError,
@@ -34,10 +35,12 @@ from .simulate import simulate
 from .udfilter import ud_filter
 from .warmup import warmup
 from .batch import identify_many
+from . import io
 
 __all__ = [
     "AqfError",
     "InputError",
+    "InputErrors",
     "NotPositiveDefiniteError",
     "ParameterDomainError",
     "SeriesTooShortError",
@@ -65,4 +68,5 @@ __all__ = [
     "ud_filter",
     "warmup",
     "identify_many",
+    "io",
 ]
