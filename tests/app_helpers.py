@@ -97,7 +97,9 @@ class LiveServer:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> "LiveServer":
+    def start(self, timeout: float = 180.0) -> "LiveServer":
+        # generous: the first start after a kernel change compiles the numba kernels in each
+        # worker, which takes minutes on a loaded 2-core machine
         self.port = free_port()
         env = {**os.environ, "AQF_DATABASE_URL": self.database_url, "AQF_WORKERS": str(self.workers),
                "PYTHONUNBUFFERED": "1", **self.env}
