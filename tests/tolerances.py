@@ -52,3 +52,16 @@ Z_RECOVERY = 4.0
 
 #: mp.dps of the extended-precision reference.
 MP_DPS = 50
+
+#: Our Newey-West sandwich vs statsmodels' OLS(...).fit(cov_type="HAC"): the same formula
+#: evaluated by two float64 code paths (lstsq vs pinv, a different summation order of the
+#: lagged score products) on a 3-column design with cond(X^T X) ~ 10; a few hundred ulps
+#: of the largest entry, far below any change of the lag window or of a weight.
+RTOL_HAC_STATSMODELS = 1e-10
+
+#: Seeded Monte Carlo of the cosinor's 95 % intervals (400 white-noise series): the
+#: coverage must lie within 3 binomial standard deviations (sqrt(0.95 * 0.05 / 400) =
+#: 0.011) of 0.95. A wrong delta-method gradient (an SE off by a factor of 2 gives
+#: coverage ~0.68 or ~0.9999) or the acrophase interval in radians instead of minutes
+#: falls far outside it.
+COSINOR_COVERAGE_BAND = (0.917, 0.983)
