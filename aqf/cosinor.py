@@ -27,7 +27,21 @@ two samples l grid steps apart are paired whatever lies between them. On a serie
 gaps this is exactly statsmodels' ``OLS(...).fit(cov_type="HAC", cov_kwds={"maxlags": L,
 "use_correction": True})`` (and Stata's ``newey``: the factor n / (n - 3) is its small-sample
 correction).
-The default L = floor(4 (n / 100)^(2/9)) is Newey and West's (1994) rule of thumb.
+The default L is Andrews' (1991) data-driven bandwidth for the Bartlett kernel with AR(1)
+approximations of the score columns a (as R's ``sandwich::bwAndrews``, unit weights):
+
+    L = ceil(1.1447 (alpha n)^(1/3)),
+    alpha = sum_a 4 rho_a^2 s_a^4 / ((1 - rho_a)^6 (1 + rho_a)^2) / sum_a s_a^4 / (1 - rho_a)^4,
+
+rho_a and s_a^2 the lag-one coefficient and innovation variance of column a on the grid.
+It follows the autocorrelation of the data: body temperature deviations correlate over
+hours, and a fixed rule such as Newey and West's floor(4 (n/100)^(2/9)) (5 lags, 25 min,
+for two days at 5 min) would leave the standard errors far too small. Measured on the
+Table-1 simulation (theta = (0.01, 0.3), u* = 36.6, two days at 5 min, 200 seeds;
+``tests/test_cosinor.py::test_mesor_coverage_on_the_model_simulation``): the 95 % MESOR
+interval covers u* in 75 % of the seeds with this L (median 24) and in 53 % with L = 5.
+HAC intervals stay optimistic when the series spans few correlation times; the
+state-space daily-mean standard deviation is the primary uncertainty of the level.
 
 The intervals of A and t_peak come from the delta method on (beta, gamma):
 
@@ -52,7 +66,7 @@ from scipy.special import chdtrc, ndtri
 
 from .errors import InputError, SeriesTooShortError
 
-__all__ = ["Cosinor", "cosinor", "clock_text", "minutes_after_local_midnight"]
+__all__ = ["Cosinor", "andrews_lags", "clock_text", "cosinor", "hac_meat", "minutes_after_local_midnight"]
 
 #: Normal 97.5 % quantile: the two-sided 95 % intervals.
 Z_95 = float(ndtri(0.975))
@@ -124,9 +138,20 @@ def clock_text(minutes: float) -> str:
     return f"{m // 60:02d}:{m % 60:02d}"
 
 
-def newey_west_lags(n: int) -> int:
-    """Newey and West's (1994) rule of thumb L = floor(4 (n / 100)^(2/9))."""
-    return int(math.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+def andrews_lags(scores: np.ndarray, n_observed: int) -> int:
+    """Andrews' (1991) AR(1) plug-in bandwidth for the Bartlett kernel (see the module text)."""
+    num = den = 0.0
+    for column in scores.T:
+        previous, current = column[:-1], column[1:]
+        ss = float(previous @ previous)
+        if ss == 0.0:
+            continue
+        rho = min(max(float(current @ previous) / ss, -0.99), 0.99)
+        var = float(np.mean((current - rho * previous) ** 2))
+        num += 4.0 * rho**2 * var**2 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
+        den += var**2 / (1.0 - rho) ** 4
+    alpha = num / den if den > 0.0 else 0.0
+    return int(min(math.ceil(1.1447 * (alpha * n_observed) ** (1.0 / 3.0)), scores.shape[0] - 1))
 
 
 def hac_meat(scores: np.ndarray, maxlags: int) -> np.ndarray:
@@ -176,7 +201,7 @@ def cosinor(
     interval_minutes : the sampling interval tau.
     period : the rhythm's period in minutes (24 h).
     start : time of z[0] (aware); the acrophase is then a local clock time in start's offset.
-    maxlags : Bartlett lag window L in grid steps; default Newey-West's rule of thumb.
+    maxlags : Bartlett lag window L in grid steps; default Andrews' AR(1) plug-in bandwidth.
 
     Returns
     -------
@@ -199,12 +224,13 @@ def cosinor(
         raise InputError("the observed samples do not determine a cosinor (all at one phase)", field="z")
     coef, *_ = np.linalg.lstsq(X_obs, z[observed], rcond=None)
     residual = np.where(observed, z - X @ coef, 0.0)
+    scores = X * residual[:, None]
     if maxlags is None:
-        maxlags = newey_west_lags(n_obs)
+        maxlags = andrews_lags(scores, n_obs)
     if not (isinstance(maxlags, (int, np.integer)) and 0 <= maxlags < z.size):
         raise InputError(f"maxlags must be an integer in [0, {z.size - 1}], got {maxlags!r}", field="maxlags")
     bread = np.linalg.inv(X_obs.T @ X_obs)
-    meat = hac_meat(X * residual[:, None], int(maxlags))
+    meat = hac_meat(scores, int(maxlags))
     V = n_obs / (n_obs - 3.0) * (bread @ meat @ bread)
     return _summarise(coef, V, omega, float(period), start is not None, int(maxlags), n_obs)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import aqf
-from aqf.cosinor import Z_95, clock_text, cosinor, newey_west_lags
+from aqf.cosinor import Z_95, clock_text, cosinor
 from aqf.errors import InputError, SeriesTooShortError
 
 from tolerances import COSINOR_COVERAGE_BAND, RTOL_EXACT_ALGEBRA, RTOL_FD_PLAIN, RTOL_HAC_STATSMODELS
@@ -45,11 +45,22 @@ def test_coefficients_and_hac_covariance_match_statsmodels(two_days):
     np.testing.assert_allclose(fit.ci95["mesor"], (lo, hi), rtol=RTOL_HAC_STATSMODELS)
 
 
-def test_default_lag_window_is_the_newey_west_rule(two_days):
+def test_default_lag_window_is_andrews_ar1_bandwidth(two_days):
+    """Andrews (1991) eq. 6.4 with AR(1) fits of the score columns, computed here by OLS."""
     fit = cosinor(two_days, interval_minutes=TAU)
-    assert fit.maxlags == newey_west_lags(576) == math.floor(4 * 5.76 ** (2 / 9))
-    ref = sm.OLS(two_days, _design(576, START.replace(hour=0, minute=0))).fit(
-        cov_type="HAC", cov_kwds={"maxlags": fit.maxlags, "use_correction": True})
+    X = _design(576, START.replace(hour=0, minute=0))
+    ols = sm.OLS(two_days, X).fit()
+    scores = X * ols.resid[:, None]
+    num = den = 0.0
+    for a in range(3):
+        ar = sm.OLS(scores[1:, a], scores[:-1, a]).fit()
+        rho, var = ar.params[0], np.mean(ar.resid**2)
+        num += 4 * rho**2 * var**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += var**2 / (1 - rho) ** 4
+    expected = math.ceil(1.1447 * (num / den * 576) ** (1 / 3))
+    assert fit.maxlags == expected
+    assert fit.maxlags > 20  # the deviation correlates over ~1/lambda = 100 min = 20 samples
+    ref = sm.OLS(two_days, X).fit(cov_type="HAC", cov_kwds={"maxlags": fit.maxlags, "use_correction": True})
     np.testing.assert_allclose(fit.covariance, ref.cov_params(), rtol=RTOL_HAC_STATSMODELS,
                                atol=RTOL_HAC_STATSMODELS * np.abs(ref.cov_params()).max())
 
@@ -150,7 +161,7 @@ def test_pure_noise_does_not_reject_no_rhythm():
 
 
 def test_coverage_of_the_95_percent_intervals_on_white_noise():
-    """Seeded Monte Carlo: 400 series of 2 days with white noise (HAC with L = 5)."""
+    """Seeded Monte Carlo: 400 series of 2 days with white noise (Andrews' L is small here)."""
     n, reps = 576, 400
     true_peak, true_amp, true_mesor = 17 * 60.0, 0.35, 36.7
     start = datetime(2026, 1, 1, 0, 0, tzinfo=timezone.utc)
@@ -169,6 +180,19 @@ def test_coverage_of_the_95_percent_intervals_on_white_noise():
     lo_band, hi_band = COSINOR_COVERAGE_BAND
     for key, k in hits.items():
         assert lo_band <= k / reps <= hi_band, (key, k / reps)
+
+
+@pytest.mark.slow
+def test_mesor_coverage_on_the_model_simulation():
+    """The numbers quoted in aqf/cosinor.py: 200 seeds of the Table-1 simulation."""
+    reps, u_star = 200, 36.6
+    hits = {"andrews": 0, "L=5": 0}
+    for seed in range(1000, 1000 + reps):
+        z = aqf.simulate(aqf.Drcm4(u_star=u_star), (0.01, 0.3), 576, seed=seed)
+        for key, lags in (("andrews", None), ("L=5", 5)):
+            lo, hi = cosinor(z, interval_minutes=TAU, maxlags=lags).ci95["mesor"]
+            hits[key] += lo <= u_star <= hi
+    assert hits == {"andrews": 150, "L=5": 105}, hits
 
 
 @pytest.mark.parametrize(
