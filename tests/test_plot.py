@@ -217,7 +217,7 @@ def test_rendering_holds_no_global_state_and_is_thread_safe(gappy):
 
 @pytest.mark.parametrize(
     ("kwargs", "field"),
-    [({"width": 100}, "width"), ({"width": 800.5}, "width"), ({"height": 5000}, "height"),
+    [({"width": 99}, "width"), ({"width": 800.5}, "width"), ({"height": 5000}, "height"),
      ({"days": 0}, "days"), ({"days": True}, "days"), ({"height": 262}, "height")],
 )
 def test_bad_sizes_raise_with_field(gappy, kwargs, field):
@@ -235,3 +235,24 @@ def test_bad_data_raise_with_field():
         with pytest.raises(InputError) as info:
             aplot.plot_data(**{**ok, **change})
         assert info.value.field == field
+
+
+def test_scale_multiplies_the_pixels_only(gappy):
+    double = _png_pixels(aplot.render_png(gappy, 240, 120, scale=2.0))
+    assert double.shape == (240, 480, 3)
+    with pytest.raises(InputError) as info:
+        aplot.render_png(gappy, 240, 120, scale=10)
+    assert info.value.field == "scale"
+
+
+def test_distribution_panels(two_days):
+    root = ET.fromstring(aplot.render_distributions_svg(
+        {"λ (1/min)": [0.01, 0.012, None, 0.02], "σ (°C)": [0.3, 0.31, 0.28], "daily mean (°C)": []}))
+    ids = [g.get("id") for g in root.iter(SVG + "g")]
+    assert {"rug-0", "median-0", "rug-1", "median-1", "histogram-0-0", "histogram-1-0"} <= set(ids)
+    assert "rug-2" not in ids  # the empty panel says "no value"
+    assert len([i for i in ids if i]) == len({i for i in ids if i})  # ids are unique
+    pixels = _png_pixels(aplot.render_distributions_png({"x": np.random.default_rng(0).normal(size=50)}))
+    assert _mask(pixels, aplot.STYLE.histogram).sum() > 5000
+    with pytest.raises(InputError):
+        aplot.render_distributions_png({})

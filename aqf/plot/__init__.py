@@ -14,8 +14,9 @@ band (+- 1.96 standard deviations), the acrophase as a dashed line on each day; 
 x axis is the local clock; theta, the daily mean, the rhythm and warnings are the caption.
 """
 
+from .cohort import distribution_figure, render_distributions_png, render_distributions_svg
 from .data import PlotData, caption_lines, plot_data, plot_data_from_estimate, plot_data_from_result
-from .render import MAX_PX, MIN_PX, check_size, figure, render_png, render_svg
+from .render import MAX_PX, MIN_PX, check_size, figure, figure_bytes, render_png, render_svg
 from .style import STYLE, PlotStyle
 
 __all__ = [
@@ -26,10 +27,14 @@ __all__ = [
     "STYLE",
     "caption_lines",
     "check_size",
+    "distribution_figure",
     "figure",
+    "figure_bytes",
     "plot_data",
     "plot_data_from_estimate",
     "plot_data_from_result",
+    "render_distributions_png",
+    "render_distributions_svg",
     "render_png",
     "render_svg",
 ]

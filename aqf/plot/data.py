@@ -37,6 +37,7 @@ class PlotData:
     acrophase_clock : the same as "HH:MM", as the source reports it (the legend shows it).
     zone : the local clock of the x axis (the series' own UTC offset unless given).
     title : first line above the plot (subject, dates).
+    short_title : the title of a thumbnail (the subject, else the first date).
     caption : lines below the plot (theta, daily mean, rhythm).
     warnings : warning messages, printed below the caption.
     """
@@ -53,6 +54,7 @@ class PlotData:
     acrophase_clock: str | None
     zone: tzinfo
     title: str
+    short_title: str
     caption: tuple[str, ...] = ()
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
@@ -133,7 +135,7 @@ def plot_data(*, start: datetime, interval_minutes: float, measurements, curve, 
         daily_mean=_array("daily_mean", daily_mean, n), daily_mean_std=_array("daily_mean_std", daily_mean_std, n),
         acrophase_minutes=None if acrophase_minutes is None else float(acrophase_minutes) % 1440.0,
         acrophase_clock=acrophase_clock if acrophase_minutes is None or acrophase_clock else clock_text(acrophase_minutes),
-        zone=zone, title=title, caption=tuple(caption), warnings=tuple(warnings),
+        zone=zone, title=title, short_title=subject or f"{start.astimezone(zone):%d %b %Y}", caption=tuple(caption), warnings=tuple(warnings),
     )
 
 

@@ -29,9 +29,9 @@ from ..errors import InputError
 from .data import PlotData
 from .style import STYLE, PlotStyle
 
-__all__ = ["MAX_PX", "MIN_PX", "check_size", "figure", "render_png", "render_svg"]
+__all__ = ["MAX_PX", "MIN_PX", "check_size", "figure", "figure_bytes", "render_png", "render_svg"]
 
-MIN_PX = 160
+MIN_PX = 100
 MAX_PX = 4000
 _DRAW_LOCK = threading.Lock()
 
@@ -248,26 +248,34 @@ def figure(data: PlotData, *, width: int = 800, height: int = 400, days: int | N
     ax.grid(axis="y", color=style.grid, lw=0.7, zorder=-1)
     ax.set_axisbelow(True)
     _clock_axis(ax, data, window, style, compact, font)
-    _draw_texts(fig, data.title, caption, left_px, width, height, compact, style)
+    _draw_texts(fig, data.short_title if compact else data.title, caption, left_px, width, height, compact, style)
     return fig
 
 
-def _render(data: PlotData, fmt: str, width: int, height: int, days: int | None, style: PlotStyle) -> bytes:
+def figure_bytes(build, fmt: str, style: PlotStyle = STYLE, scale: float = 1.0) -> bytes:
+    """Run ``build() -> Figure`` and save it as "png" or "svg", under the drawing lock.
+
+    ``scale`` multiplies the pixels of a PNG and nothing else (the layout is in points and
+    figure fractions): scale 2 is the same picture for a HiDPI screen or print.
+    """
+    if not (isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0.5 <= scale <= 4.0):
+        raise InputError(f"scale must be a number in [0.5, 4], got {scale!r}", field="scale")
     buffer = io.BytesIO()
     with _DRAW_LOCK:
-        fig = figure(data, width=width, height=height, days=days, style=style)
+        fig = build()
         metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-        fig.savefig(buffer, format=fmt, dpi=style.dpi, facecolor=style.background, metadata=metadata)
+        fig.savefig(buffer, format=fmt, dpi=style.dpi * scale, facecolor=style.background, metadata=metadata)
     return buffer.getvalue()
 
 
 def render_png(data: PlotData, width: int = 800, height: int = 400, days: int | None = None,
-               style: PlotStyle = STYLE) -> bytes:
-    """The plot as PNG bytes of exactly ``width`` x ``height`` pixels."""
-    return _render(data, "png", width, height, days, style)
+               style: PlotStyle = STYLE, scale: float = 1.0) -> bytes:
+    """The plot as PNG bytes of exactly ``scale * width`` x ``scale * height`` pixels."""
+    return figure_bytes(lambda: figure(data, width=width, height=height, days=days, style=style), "png", style,
+                        scale)
 
 
 def render_svg(data: PlotData, width: int = 800, height: int = 400, days: int | None = None,
                style: PlotStyle = STYLE) -> bytes:
     """The plot as a standalone SVG document (text drawn as paths: no font needed to view it)."""
-    return _render(data, "svg", width, height, days, style)
+    return figure_bytes(lambda: figure(data, width=width, height=height, days=days, style=style), "svg", style)

@@ -27,6 +27,7 @@ class PlotStyle:
     acrophase: str = "#009e73"
     day_boundary: str = "#b3b3b3"
     grid: str = "#f0f0f0"
+    histogram: str = "#56b4e9"
     text: str = "#1a1a1a"
     muted_text: str = "#555555"
     warning_text: str = "#a63d00"
