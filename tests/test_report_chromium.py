@@ -70,7 +70,7 @@ def _table_header_rows(pixels: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def pages(tmp_path_factory):
-    from app.configs import parse_config_json
+    from app.domain.configs import parse_config_json
 
     config = parse_config_json({})
     folder = tmp_path_factory.mktemp("reports")

@@ -12,10 +12,10 @@ import pytest
 
 import aqf
 from aqf.cosinor import cosinor
-from app.configs import parse_config_json
-from app.jobs import run_job
+from app.domain.configs import parse_config_json
+from app.domain.ingest import parse_series_json
+from app.domain.jobs import run_job
 from app.render import cohort_report_html, diagnostics, job_report_html
-from app.series import parse_series_json
 
 HOSTILE = '--><script>alert("x")</script>&'  # also ends the comment matplotlib writes into its SVG
 
@@ -26,7 +26,7 @@ def make_series(seed: int, subject: str, *, gaps: bool = False, n: int = 576) ->
         z[100:160] = np.nan
     return parse_series_json({"subject_id": subject, "start": "2026-03-02T00:00:00+01:00", "interval_minutes": 5,
                               "unit": "Cel", "values": [None if not np.isfinite(v) else round(float(v), 3) for v in z]},
-                             0.1)
+                             tolerance=0.1)
 
 
 def make_result(series: dict, config: dict) -> dict:
