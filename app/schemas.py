@@ -245,6 +245,49 @@ class Diagnostics(BaseModel):
     standardized_innovations: list[float | None]
 
 
+class BatchResultRow(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    job_id: str
+    subject_id: str | None
+    status: JobStatus
+    lambda_: float | None = Field(alias="lambda")
+    lambda_se: float | None
+    sigma: float | None
+    sigma_se: float | None
+    daily_mean: float | None
+    daily_mean_std: float | None
+    amplitude: float | None
+    acrophase_clock: str | None = Field(description="local clock time HH:MM of the peak of the fitted wave")
+    cosinor_mesor: float | None
+    cosinor_amplitude: float | None
+    cosinor_acrophase_clock: str | None
+    whiteness_p: float | None
+    converged: bool | None
+    warnings: str | None = Field(description="warning codes separated by ';'")
+    error: str | None = Field(description="why a failed job failed")
+
+
+class BatchResultsPage(BaseModel):
+    items: list[BatchResultRow]
+    next_cursor: str | None
+
+
+class CosinorSummary(BaseModel):
+    mesor: float | None = Field(description="rhythm-adjusted mean, Cel")
+    amplitude: float | None = Field(description="half the peak-to-trough range of the fitted cosine, Cel")
+    acrophase_clock: str | None = Field(description="local clock time HH:MM of the peak (the series' own offset)")
+    acrophase_minutes: float | None = Field(description="minutes after local midnight of the peak")
+    std_errors: dict[str, float | None] = Field(description="HAC (Newey-West) standard errors; delta method for "
+                                                            "amplitude and acrophase")
+    ci95: dict[str, list[float | str] | None] = Field(
+        description="95 % intervals [lo, hi] of mesor, amplitude, acrophase_minutes and acrophase_clock (may wrap "
+                    "past midnight: lo > hi; null when the interval covers the whole cycle)")
+    p_value: float | None = Field(description="Wald test of no rhythm (amplitude 0)")
+    maxlags: int = Field(description="Bartlett lag window (Andrews' AR(1) bandwidth), samples")
+    n_observed: int
+    method: str
+
+
 class ResultPublic(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     job_id: str
@@ -271,3 +314,5 @@ class ResultPublic(BaseModel):
     daily_mean: DailyMean
     circadian: Circadian
     diagnostics: Diagnostics
+    cosinor: CosinorSummary | None = Field(
+        default=None, description="least-squares cosinor of the same series with HAC intervals, for comparison")

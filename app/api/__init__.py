@@ -2,8 +2,8 @@
 
 from fastapi import APIRouter
 
-from . import batches, jobs, model_configs, series
+from . import batches, jobs, model_configs, reports, series
 
 router = APIRouter()
-for _module in (series, model_configs, jobs, batches):
+for _module in (series, model_configs, jobs, batches, reports):
     router.include_router(_module.router)

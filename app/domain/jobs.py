@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 import aqf
+from aqf.cosinor import cosinor
 
 from .configs import fit_options, model_arguments, window_samples
 from .ingest import format_time, parse_time
@@ -36,5 +37,7 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     fit = aqf.identify(model, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start)
     times = [format_time(start + timedelta(minutes=interval * k)) for k in range(len(z))]
-    return result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
-                           times=times, identification_samples=n_id)
+    document = result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
+                               times=times, identification_samples=n_id)
+    document["cosinor"] = cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()
+    return document
