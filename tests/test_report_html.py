@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
-from datetime import datetime
 from html.parser import HTMLParser
 
 import numpy as np
 import pytest
 
 import aqf
-from aqf.cosinor import cosinor
 from app.domain.configs import parse_config_json
 from app.domain.ingest import parse_series_json
 from app.domain.jobs import run_job
@@ -30,11 +28,7 @@ def make_series(seed: int, subject: str, *, gaps: bool = False, n: int = 576) ->
 
 
 def make_result(series: dict, config: dict) -> dict:
-    result = run_job(series, config)
-    z = np.array([np.nan if v is None else v for v in series["values"]])
-    result["cosinor"] = cosinor(z, interval_minutes=series["interval_minutes"],
-                                start=datetime.fromisoformat(series["start"])).to_json()
-    return result
+    return run_job(series, config)
 
 
 @pytest.fixture(scope="module")
