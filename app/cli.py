@@ -1,10 +1,12 @@
-"""The ``aqf`` command: ``aqf serve`` (the service) and ``aqf fit`` (one job, no server)."""
+"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf fit`` (one job, no server), ``aqf simulate``
+(demo data) and ``aqf submit`` (a cohort to a running server)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -80,6 +82,15 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _submit(args: argparse.Namespace) -> int:
+    from .client import submit
+
+    return submit([Path(f) for f in args.files], server=args.server,
+                  config=None if args.config is None else Path(args.config), wait_for=args.wait,
+                  out=None if args.out is None else Path(args.out), token=os.environ.get("AQF_TOKEN"),
+                  unit=args.unit)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="aqf", description="AQF identification of the daily body-temperature model")
     sub = p.add_subparsers(dest="command", required=True)
@@ -107,6 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--u-star", type=float, default=36.0, help="true daily mean, Cel")
     m.add_argument("--prefix", default="S", help="subject id prefix")
     m.set_defaults(func=_simulate)
+    c = sub.add_parser("submit", help="upload a cohort to a server as one batch; follow it and fetch the answers")
+    c.add_argument("files", nargs="+", metavar="FILE", help="CSV (one or many subjects), series JSON or FHIR Bundle")
+    c.add_argument("--server", required=True, metavar="URL", help="base URL of the service, e.g. http://host:8000")
+    c.add_argument("--config", metavar="CONFIG.json", help="a model config as for POST /v1/model-configs")
+    c.add_argument("--unit", choices=["Cel", "[degF]"], help="unit of CSV files without a unit column")
+    c.add_argument("--wait", action="store_true", help="show progress until every job has finished")
+    c.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
+                                                "(implies --wait)")
+    c.set_defaults(func=_submit)
     args = p.parse_args(argv)
     try:
         return int(args.func(args))

@@ -21,7 +21,7 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
-from urllib.parse import quote
+from urllib.parse import quote, urlencode
 
 __all__ = ["ClientError", "Service", "submit"]
 
@@ -81,15 +81,16 @@ def _content_type(path: Path, data: bytes) -> str:
     return "application/fhir+json" if isinstance(document, dict) and "resourceType" in document else "application/json"
 
 
-def upload(service: Service, files: list[Path]) -> list[dict]:
-    """POST every file to /v1/series; returns the created series summaries in order."""
+def upload(service: Service, files: list[Path], unit: str | None = None) -> list[dict]:
+    """POST every file to /v1/series (``unit`` for CSV without a unit column); the created series in order."""
+    query = "" if unit is None else "?" + urlencode({"unit": unit})
     items = []
     for path in files:
         try:
             data = path.read_bytes()
         except OSError as exc:
             raise ClientError(f"{path}: {exc.strerror}") from None
-        created = service.json("POST", "/v1/series", raw=data, content_type=_content_type(path, data))
+        created = service.json("POST", "/v1/series" + query, raw=data, content_type=_content_type(path, data))
         items += created["items"]
     return items
 
@@ -184,13 +185,13 @@ def _batch_jobs(service: Service, batch_id: str) -> list[dict]:
 
 
 def submit(files: list[Path], *, server: str, config: Path | None = None, wait_for: bool = False,
-           out: Path | None = None, token: str | None = None, stdout: TextIO = sys.stdout,
+           out: Path | None = None, token: str | None = None, unit: str | None = None, stdout: TextIO = sys.stdout,
            stderr: TextIO = sys.stderr) -> int:
     """Run ``aqf submit``; returns the exit status (0 all succeeded, 1 some failed, 2 refused)."""
     service = Service(server, token=token)
     try:
         config_data = {} if config is None else json.loads(config.read_text(encoding="utf-8"))
-        series = upload(service, files)
+        series = upload(service, files, unit)
         config_id = service.json("POST", "/v1/model-configs", config_data)["id"]
         batch = service.json("POST", "/v1/batches",
                              {"jobs": [{"series_id": s["id"], "config_id": config_id} for s in series]})
