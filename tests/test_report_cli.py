@@ -6,10 +6,10 @@ import csv
 import json
 import os
 import pty
+import re
 import select
 import subprocess
 import sys
-import re
 import time
 from pathlib import Path
 
