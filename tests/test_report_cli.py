@@ -109,3 +109,23 @@ def test_no_color_on_a_terminal_keeps_the_bar_without_colours(server, cohort, tm
     assert "━" in screen
     colours = re.findall(r"\x1b\[[0-9;]*(?:3[0-9]|4[0-9]|9[0-7])(?:;[0-9;]*)?m", screen)
     assert not colours, colours[:5]
+
+
+def test_reports_of_the_live_server_in_chromium(server, cohort, tmp_path):
+    """The batch and job report pages as the server sends them, screenshotted in headless Chromium."""
+    import httpx
+    import numpy as np
+
+    from test_report_chromium import _mask, screenshot
+    from aqf.plot import STYLE
+
+    proc = subprocess.run(_command(server, cohort, tmp_path / "live"), cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    batch_id = proc.stdout.split()[1].rstrip(":")
+    job_id = httpx.get(f"{server.url}/v1/jobs", params={"batch": batch_id}).json()["items"][0]["id"]
+    page = screenshot(f"{server.url}/v1/batches/{batch_id}/report", 1100, 1200)
+    assert _mask(page, STYLE.histogram).sum() > 2000 and _mask(page, STYLE.curve).sum() > 500
+    page = screenshot(f"{server.url}/v1/jobs/{job_id}/report", 1100, 1200)
+    curve_rows = np.flatnonzero(_mask(page, STYLE.curve).sum(axis=1))
+    assert curve_rows.size > 100 and curve_rows.max() < 700
