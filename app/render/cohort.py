@@ -35,7 +35,7 @@ def _row(subject: Mapping[str, Any], with_plot: bool) -> dict:
         "daily_mean": _pm(mean.get("value"), mean.get("std"), 2, fixed=True),
         "amplitude": fmt(circ.get("amplitude"), 2, fixed=True),
         "acrophase": circ.get("acrophase_clock") or "–",
-        "warnings": warning_messages(dict(result)),
+        "warnings": warning_messages(result),
     })
     if with_plot and series.get("values"):
         data = aqf.plot.plot_data_from_result(result, series)

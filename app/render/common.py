@@ -12,7 +12,12 @@ from typing import Any
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
 from markupsafe import Markup
 
-Z_95 = 1.959963984540054
+from aqf.cosinor import Z_95
+from aqf.plot.data import warning_messages
+
+__all__ = ["FOOTER", "Z_95", "finite", "fmt", "fmt_interval", "inline_svg", "normal_interval", "png_base64", "render",
+           "warning_messages"]
+
 TEMPLATES = Path(__file__).with_name("templates")
 FOOTER = ("Identification of the 4dDRCM by the auxiliary quality functional with the adaptive UD filter; "
           "the method is described in docs/method.md of aqf-thermometry.")
@@ -81,7 +86,3 @@ def normal_interval(value: Any, se: Any, digits: int = 3, *, fixed: bool = False
         return "–"
     lo = v - Z_95 * s
     return fmt_interval(max(lo, 0.0) if positive else lo, v + Z_95 * s, digits, fixed=fixed)
-
-
-def warning_messages(result: dict) -> list[str]:
-    return [w["message"] if isinstance(w, dict) else str(w) for w in result.get("warnings") or []]

@@ -124,7 +124,7 @@ def _whiteness_sentences(result: Mapping[str, Any]) -> list[dict]:
 def diagnostics(result: Mapping[str, Any], series: Mapping[str, Any]) -> list[dict]:
     """The diagnostics in words, each {"level": "ok" | "warn" | "info", "text"}."""
     items = [_data_sentence(result, series), *_fit_sentences(result), *_whiteness_sentences(result)]
-    items += [{"level": "warn", "text": message} for message in warning_messages(dict(result))]
+    items += [{"level": "warn", "text": message} for message in warning_messages(result)]
     return items
 
 

@@ -17,7 +17,8 @@ import numpy as np
 from ..cosinor import clock_text
 from ..errors import InputError
 
-__all__ = ["PlotData", "caption_lines", "plot_data", "plot_data_from_estimate", "plot_data_from_result"]
+__all__ = ["PlotData", "caption_lines", "plot_data", "plot_data_from_estimate", "plot_data_from_result",
+           "warning_messages"]
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,8 @@ def plot_data_from_estimate(est, z, *, start: datetime, interval_minutes: float,
                      caption=caption, warnings=warnings, artefact=artefact, zone=zone, subject=subject)
 
 
-def _warning_messages(result: Mapping[str, Any]) -> list[str]:
+def warning_messages(result: Mapping[str, Any]) -> list[str]:
+    """The messages of a result document's ``warnings`` ({code, message} items, or plain text)."""
     return [w["message"] if isinstance(w, Mapping) else str(w) for w in result.get("warnings") or []]
 
 
@@ -199,6 +201,6 @@ def plot_data_from_result(result: Mapping[str, Any], series: Mapping[str, Any], 
     return plot_data(start=start, interval_minutes=float(series["interval_minutes"]), measurements=series["values"],
                      curve=curve, daily_mean=track, daily_mean_std=track_std, acrophase_minutes=acrophase,
                      acrophase_clock=clock,
-                     caption=caption, warnings=_warning_messages(result), curve_kind=kind,
+                     caption=caption, warnings=warning_messages(result), curve_kind=kind,
                      artefact=series.get("artefact"), zone=zone, subject=series.get("subject_id"))
 
