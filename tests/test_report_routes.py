@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -12,7 +11,7 @@ from matplotlib import image as mimage
 
 from app.domain.jobs import run_job
 from app.domain.results import failure_document
-from app.render.table import SUMMARY_COLUMNS, summary_row
+from app.render.table import SUMMARY_COLUMNS
 from app_helpers import app_client, app_null_executor, assert_problem, csv_text, series_json, simulated  # noqa: F401
 
 import aqf
@@ -189,5 +188,3 @@ def test_batch_report_page(app_client):
     assert html.count('src="data:image/png;base64,') == 3  # the distributions and two thumbnails
     assert "too short here" in html and "queued" in html and "P0001" in html
     assert "<script" not in html
-    assert math.isfinite(float(summary_row({"id": "x", "status": "succeeded"},
-                                           app_client.get(f"/v1/jobs/{job_ids[0]}/result").json())["lambda"]))

@@ -10,7 +10,6 @@ each other's glyphs.
 from __future__ import annotations
 
 import io
-import math
 import textwrap
 import threading
 from dataclasses import dataclass
