@@ -33,6 +33,8 @@ __all__ = ["MAX_PX", "MIN_PX", "check_size", "figure", "figure_bytes", "render_p
 MIN_PX = 100
 MAX_PX = 4000
 _DRAW_LOCK = threading.Lock()
+#: Legend entries by their first word: the data, then what is fitted to them.
+_LEGEND_ORDER = ("measurements", "artefacts", "missing", "filtered", "smoothed", "daily", "acrophase")
 
 
 def check_size(width, height, days) -> tuple[int, int, int | None]:
@@ -172,7 +174,7 @@ def _draw_series(ax, data: PlotData, window: _Window, style: PlotStyle, compact:
         handles[f"acrophase {data.acrophase_clock}"] = Line2D(
             [], [], color=style.acrophase, lw=style.acrophase_width, ls=(0, (4, 3)))
     ax.set_ylim(ymin, ymax)
-    return handles
+    return dict(sorted(handles.items(), key=lambda item: _LEGEND_ORDER.index(item[0].split(" ")[0])))
 
 
 def _legend(fig: Figure, handles: dict, left: float, top: float, available_px: float, style: PlotStyle):
