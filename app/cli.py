@@ -47,6 +47,12 @@ def _fit(args: argparse.Namespace) -> int:
         series_list = read_series(upload, tolerance=settings.sampling_tolerance)
         cfg_data: Any = {} if args.config is None else json.loads(Path(args.config).read_text(encoding="utf-8"))
         specs = pair_with_config(series_list, parse_config_json(cfg_data, prefix="config"))
+        if args.out is not None:
+            from .cohort_files import fit_cohort
+
+            counts = fit_cohort(specs, Path(args.out))
+            sys.stdout.write(f"wrote {args.out}: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + "\n")
+            return 0 if counts["failed"] == 0 else 1
         out = [{"subject_id": s.series.get("subject_id"), **run_job(s.series, s.config)} for s in specs]
     except ProblemError as e:
         json.dump({"status": e.status, "title": e.title, "detail": e.detail, "errors": e.errors}, sys.stderr, indent=2)
@@ -100,12 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=True)
     s.set_defaults(func=_serve)
-    f = sub.add_parser("fit", help="run one job without a server; JSON to stdout")
+    f = sub.add_parser("fit", help="run the jobs of a CSV here, no server; JSON to stdout, or files with --out")
     f.add_argument("series", metavar="SERIES.csv", help="CSV with time, temperature (and subject_id, unit)")
     f.add_argument("--config", metavar="CONFIG.json", help="a model config as for POST /v1/model-configs")
     f.add_argument("--unit", choices=["Cel", "[degF]"], help="unit when the CSV has no unit column")
     f.add_argument("--interval-minutes", type=float, default=None)
     f.add_argument("--compact", action="store_true", help="one-line JSON")
+    f.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
+                                                "(as aqf submit --out), with progress on stderr")
     f.set_defaults(func=_fit)
     m = sub.add_parser("simulate", help="write a synthetic multi-subject CSV to stdout (demo data)")
     m.add_argument("--subjects", type=int, default=1)

@@ -12,21 +12,18 @@ pipes); ``NO_COLOR`` turns colours off. Nothing but ids and counts is printed: n
 from __future__ import annotations
 
 import json
-import os
-import re
 import sys
 import time
 import urllib.error
 import urllib.request
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, TextIO
 from urllib.parse import quote, urlencode
 
+from .cohort_files import Progress, file_stem
+
 __all__ = ["ClientError", "Service", "submit"]
-
-TERMINAL = ("succeeded", "failed", "canceled")
-
 
 class ClientError(Exception):
     """The service refused a request or could not be reached (message says which and why)."""
@@ -95,63 +92,14 @@ def upload(service: Service, files: list[Path], unit: str | None = None) -> list
     return items
 
 
-@dataclass
-class Progress:
-    """Batch progress on stderr: a rich bar on a terminal, else a plain line per change."""
-
-    stream: TextIO = field(default_factory=lambda: sys.stderr)
-    _bar: Any = None
-    _task: Any = None
-    _last: str = ""
-
-    def __post_init__(self):
-        if self.stream.isatty() and os.environ.get("TERM") != "dumb":
-            from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn, TimeElapsedColumn
-
-            console = Console(file=self.stream, no_color="NO_COLOR" in os.environ)
-            self._bar = Bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("{task.fields[counts]}"), TimeElapsedColumn(), console=console)
-            self._bar.start()
-
-    def update(self, batch: dict) -> None:
-        counts = batch.get("counts") or {}
-        finished = sum(counts.get(s, 0) for s in TERMINAL)
-        text = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()) if n)
-        if self._bar is not None:
-            if self._task is None:
-                self._task = self._bar.add_task(f"batch {batch['id']}", total=batch["total"], counts=text)
-            self._bar.update(self._task, completed=finished, counts=text)
-        elif text != self._last:
-            self.stream.write(f"batch {batch['id']}: {finished}/{batch['total']} finished ({text})\n")
-            self.stream.flush()
-        self._last = text
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.stop()
-
-
 def wait(service: Service, batch_id: str, progress: Progress, poll: float = 0.5,
          sleep: Callable[[float], None] = time.sleep) -> dict:
     while True:
         batch = service.json("GET", f"/v1/batches/{batch_id}")
-        progress.update(batch)
+        progress.update(f"batch {batch['id']}", batch["total"], batch.get("counts") or {})
         if batch.get("done"):
             return batch
         sleep(poll)
-
-
-_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def _file_stem(subject: str | None, job_id: str, used: set[str]) -> str:
-    """A file name from the subject id, never a path (ids are user text)."""
-    stem = _UNSAFE.sub("_", subject or "").strip("._") or job_id
-    if stem in used:
-        stem = f"{stem}_{job_id}"
-    used.add(stem)
-    return stem
 
 
 def write_outputs(service: Service, batch_id: str, jobs: list[dict], subjects: dict[str, str | None],
@@ -163,7 +111,7 @@ def write_outputs(service: Service, batch_id: str, jobs: list[dict], subjects: d
     for job in jobs:
         if job["status"] != "succeeded":
             continue
-        stem = _file_stem(subjects.get(job["id"]), job["id"], used)
+        stem = file_stem(subjects.get(job["id"]), job["id"], used)
         result = service.request("GET", f"/v1/jobs/{job['id']}/result")
         (out / f"{stem}.json").write_bytes(result)
         (out / f"{stem}.svg").write_bytes(service.request("GET", f"/v1/jobs/{job['id']}/plot.svg",

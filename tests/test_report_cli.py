@@ -129,3 +129,18 @@ def test_reports_of_the_live_server_in_chromium(server, cohort, tmp_path):
     page = screenshot(f"{server.url}/v1/jobs/{job_id}/report", 1100, 1200)
     curve_rows = np.flatnonzero(_mask(page, STYLE.curve).sum(axis=1))
     assert curve_rows.size > 100 and curve_rows.max() < 700
+
+
+def test_fit_on_a_cohort_writes_the_same_files_locally(cohort, tmp_path):
+    out = tmp_path / "local"
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "fit", str(cohort), "--out", str(out)], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "3 succeeded" in proc.stdout
+    lines = proc.stderr.splitlines()
+    assert lines[-1] == "aqf fit: 3/3 finished (3 succeeded)", proc.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["S02.json", "S02.svg", "S03.json", "S03.svg", "S_.._01.json", "S_.._01.svg", "summary.csv"]
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [r["subject_id"] for r in rows] == ["S/../01", "S02", "S03"]
+    assert float(rows[2]["lambda"]) == json.loads((out / "S03.json").read_text())["theta"]["lambda"]
