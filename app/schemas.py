@@ -149,6 +149,23 @@ class JobCreate(_In):
     series: SeriesCreate | None = None
     config_id: str | None = None
     config: ModelConfigCreate | None = None
+    callback_url: str | None = Field(default=None, max_length=2000,
+                                     description="POSTed a signed job.finished event when the job has finished")
+
+
+class WebhookAttempt(BaseModel):
+    attempt: int
+    at: str
+    status_code: int | None
+    error: str | None
+    duration_ms: float
+    delivered: bool
+
+
+class WebhookPublic(BaseModel):
+    url: str
+    state: Literal["pending", "sending", "done"]
+    attempts: list[WebhookAttempt]
 
 
 class JobLinks(BaseModel):
@@ -168,6 +185,7 @@ class JobPublic(BaseModel):
     attempts: int
     error: ProblemPublic | None
     links: JobLinks
+    webhook: WebhookPublic | None = Field(default=None, description="the callback and its delivery attempts")
 
 
 class JobPage(BaseModel):
@@ -195,6 +213,7 @@ class BatchPublic(BaseModel):
     progress: float = Field(description="finished jobs / total")
     done: bool
     links: dict[str, str]
+    webhook: WebhookPublic | None = Field(default=None, description="the callback and its delivery attempts")
 
 
 # ----------------------------------------------------------------------------- results

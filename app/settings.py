@@ -38,6 +38,14 @@ class Settings(BaseSettings):
         description="Allowed deviation of a timestamp from the regular grid, as a fraction of the interval",
     )
     page_size_max: int = Field(default=500, ge=1)
+    webhook_secret: str | None = Field(
+        default=None, description="Standard Webhooks secret (whsec_<base64>) signing every callback; "
+                                  "callbacks are refused while it is unset")
+    webhook_allow_private: bool = Field(
+        default=False, description="Allow callbacks to loopback and private addresses (a receiver on the same host)")
+    webhook_max_attempts: int = Field(default=5, ge=1, le=20, description="Delivery attempts per callback")
+    webhook_base_delay_seconds: float = Field(
+        default=2.0, gt=0, description="Wait before the first retry; doubled before each next one (cap 300 s)")
 
 
 @lru_cache(maxsize=1)

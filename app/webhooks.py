@@ -131,11 +131,13 @@ def _post(url: str, body: bytes, headers: dict[str, str], timeout: float) -> _Re
 def deliver(url: str, payload: dict[str, Any], *, secret: str, message_id: str, max_attempts: int = 5,
             base_delay: float = 2.0, max_delay: float = 300.0, timeout: float = 10.0, allow_private: bool = False,
             send: Callable[[str, bytes, dict, float], _Response] = _post,
-            sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.time) -> list[dict]:
+            sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.time,
+            on_attempt: Callable[[list[dict]], None] | None = None) -> list[dict]:
     """POST ``payload`` signed, retrying with exponential backoff; returns the attempts.
 
     Each attempt is {"attempt", "at" (RFC 3339), "status_code", "error", "duration_ms",
     "delivered"}; the list stops at the first 2xx, at a final 4xx or after ``max_attempts``.
+    ``on_attempt(attempts)`` is called after each attempt (to store them as they happen).
     """
     key = parse_secret(secret)
     body = json.dumps(payload, separators=(",", ":"), sort_keys=True).encode()
@@ -151,6 +153,8 @@ def deliver(url: str, payload: dict[str, Any], *, secret: str, message_id: str, 
         attempts.append({"attempt": number, "at": datetime.fromtimestamp(started, timezone.utc).isoformat(),
                          "status_code": response.status, "error": response.error,
                          "duration_ms": round(1000.0 * (clock() - started), 1), "delivered": delivered})
+        if on_attempt is not None:
+            on_attempt(list(attempts))
         final = response.status is not None and response.status not in RETRY_STATUS
         if delivered or final or number == max_attempts:
             break

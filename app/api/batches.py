@@ -10,6 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from ..domain.ingest import CSV_FORMAT, JSON_FORMAT, Upload, UploadOptions, format_of
+from ..domain.notify import check_callback
 from ..domain.specs import get_or_404, resolve_batch, submit_jobs
 from ..problems import field_error, invalid, pydantic_errors
 from ..schemas import BatchCreated, BatchPublic
@@ -67,10 +68,17 @@ async def read_batch_upload(
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
                  **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
 async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)], response: Response,
-                       store: StoreDep, executor: ExecutorDep, settings: SettingsDep) -> BatchCreated:
+                       store: StoreDep, executor: ExecutorDep, settings: SettingsDep,
+                       callback_url: Annotated[str | None, Query(max_length=2000, description=
+                                                                 "POSTed a signed batch.finished event when every "
+                                                                 "job has finished")] = None) -> BatchCreated:
+    check_callback(callback_url, settings)
     specs = await run_in_threadpool(resolve_batch, body.upload, config_id=body.config_id, store=store,
                                     tolerance=settings.sampling_tolerance)
-    batch_id, jobs = await run_in_threadpool(submit_jobs, specs, store=store, executor=executor, batch=True)
+    for i, spec in enumerate(specs):
+        check_callback(spec.callback_url, settings, field=f"jobs[{i}].callback_url")
+    batch_id, jobs = await run_in_threadpool(submit_jobs, specs, store=store, executor=executor, batch=True,
+                                             batch_callback_url=callback_url)
     response.headers["Location"] = f"/v1/batches/{batch_id}"
     return BatchCreated(id=batch_id, job_ids=[j["id"] for j in jobs],  # type: ignore[arg-type]
                         series_ids=[j["series_id"] for j in jobs], links=_batch_links(batch_id))  # type: ignore[arg-type]
@@ -87,4 +95,4 @@ def get_batch(batch_id: IdPath, store: StoreDep) -> BatchPublic:
     finished = sum(b["counts"][s] for s in FINISHED_STATUSES)
     return BatchPublic(id=b["id"], created_at=b["created_at"], total=total, counts=b["counts"],
                        progress=finished / total if total else 1.0, done=finished == total,
-                       links=_batch_links(batch_id))
+                       links=_batch_links(batch_id), webhook=store.get_webhook(f"batch:{batch_id}"))

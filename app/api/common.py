@@ -49,8 +49,9 @@ def config_public(rec: dict[str, Any]) -> ModelConfigPublic:
     return ModelConfigPublic(id=rec["id"], name=rec["name"], created_at=rec["created_at"], config=rec["config"])
 
 
-def job_public(job: dict[str, Any]) -> JobPublic:
+def job_public(job: dict[str, Any], webhook: dict[str, Any] | None = None) -> JobPublic:
     return JobPublic(
+        webhook=webhook,
         id=job["id"], status=job["status"], series_id=job["series_id"], config_id=job["config_id"],
         batch_id=job["batch_id"], created_at=job["created_at"], started_at=job["started_at"],
         finished_at=job["finished_at"], attempts=job["attempts"] or 0,

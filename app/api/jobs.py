@@ -6,6 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
 
+from ..domain.notify import check_callback
 from ..domain.specs import get_or_404, resolve_job_spec, submit_jobs
 from ..problems import ProblemError, field_error, invalid
 from ..schemas import JobCreate, JobPage, JobPublic, ResultPublic
@@ -19,6 +20,7 @@ router = APIRouter(prefix="/v1", tags=["jobs"])
 @router.post("/jobs", status_code=202, response_model=JobPublic, responses=problem_responses(400, 404, 413, 422))
 def create_job(body: JobCreate, response: Response, store: StoreDep, executor: ExecutorDep,
                settings: SettingsDep) -> JobPublic:
+    check_callback(body.callback_url, settings)
     spec = resolve_job_spec(body, store=store, tolerance=settings.sampling_tolerance)
     _, (job,) = submit_jobs([spec], store=store, executor=executor, batch=False)
     response.headers["Location"] = f"/v1/jobs/{job['id']}"
@@ -43,7 +45,7 @@ def list_jobs(
 
 @router.get("/jobs/{job_id}", response_model=JobPublic, responses=problem_responses(404))
 def get_job(job_id: IdPath, store: StoreDep) -> JobPublic:
-    return job_public(get_or_404(store.get_job, job_id, "job"))
+    return job_public(get_or_404(store.get_job, job_id, "job"), store.get_webhook(f"job:{job_id}"))
 
 
 @router.delete("/jobs/{job_id}", status_code=200, response_model=JobPublic, summary="Cancel a queued or running job",

@@ -31,6 +31,7 @@ class JobSpec:
     config: dict[str, Any]
     series_id: str | None = None
     config_id: str | None = None
+    callback_url: str | None = None
 
 
 def get_or_404(getter: Callable[[str], dict[str, Any] | None], record_id: str, kind: str,
@@ -61,7 +62,7 @@ def resolve_job_spec(spec: JobCreate, *, store: JobStore, tolerance: float, pref
     else:
         config = normalize_config(spec.config, prefix=f"{p}config")  # type: ignore[arg-type]
     check_pair(series, config, series_field=f"{p}series", config_field=f"{p}config")
-    return JobSpec(series, config, spec.series_id, spec.config_id)
+    return JobSpec(series, config, spec.series_id, spec.config_id, spec.callback_url)
 
 
 _job_list = TypeAdapter(list[JobCreate])
@@ -106,9 +107,12 @@ def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tol
     return pair_with_config(fmt.read(upload, tolerance), config, config_id=config_id)
 
 
-def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor,
-                batch: bool) -> tuple[str | None, list[dict[str, Any]]]:
-    """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them."""
+def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor, batch: bool,
+                batch_callback_url: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
+    """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them.
+
+    Callbacks are registered before any job is submitted, so none can finish unannounced.
+    """
     new_series = [s for s in specs if s.series_id is None]
     if new_series:
         for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):
@@ -117,6 +121,11 @@ def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor,
         if s.config_id is None:
             s.config_id = store.create_config(s.config)["id"]
     batch_id, jobs = store.create_jobs([(s.series_id, s.config_id) for s in specs], batch=batch)  # type: ignore[misc]
+    for spec, job in zip(specs, jobs):
+        if spec.callback_url:
+            store.set_webhook(f"job:{job['id']}", spec.callback_url)
+    if batch_id is not None and batch_callback_url:
+        store.set_webhook(f"batch:{batch_id}", batch_callback_url)
     for job in jobs:
         executor.submit(job["id"])
     return batch_id, jobs

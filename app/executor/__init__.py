@@ -9,4 +9,7 @@ def make_executor(settings, store) -> Executor:
     """The executor ``settings.executor`` names, over ``store``."""
     from .local import LocalExecutor
 
-    return LocalExecutor(store, workers=settings.workers, timeout=settings.job_timeout_seconds)
+    from ..domain.notify import Notifier
+
+    notifier = Notifier(store, settings) if settings.webhook_secret else None
+    return LocalExecutor(store, workers=settings.workers, timeout=settings.job_timeout_seconds, notifier=notifier)

@@ -20,12 +20,15 @@ import os
 import threading
 import time
 from multiprocessing.connection import wait
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
 from .worker import worker_main
+
+if TYPE_CHECKING:
+    from ..domain.notify import Notifier
 
 log = logging.getLogger("app.executor")
 
@@ -63,8 +66,10 @@ class _Worker:
 
 class LocalExecutor(Executor):
     def __init__(self, store: JobStore, workers: int = 1, timeout: float = 600.0,
-                 job_function: str = "app.domain.jobs:run_job", start_method: str = "forkserver"):
+                 job_function: str = "app.domain.jobs:run_job", start_method: str = "forkserver",
+                 notifier: "Notifier | None" = None):
         self.store = store
+        self.notifier = notifier  # told of every job that finished (webhooks)
         self.n_workers = max(1, int(workers))
         self.timeout = float(timeout)
         self.job_function = job_function
@@ -103,6 +108,8 @@ class LocalExecutor(Executor):
         self._wake()
 
     def shutdown(self) -> None:
+        if self.notifier is not None:
+            self.notifier.close()
         self._stop.set()
         self._wake()
         if self._thread is not None:
@@ -177,7 +184,10 @@ class LocalExecutor(Executor):
         writable is left to the recovery at the next start.
         """
         try:
-            return self.store.finish_job(job_id, status, **kw)
+            finished = self.store.finish_job(job_id, status, **kw)
+            if finished and self.notifier is not None:
+                self.notifier.notify(job_id)
+            return finished
         except Exception as e:
             if status == "succeeded" and _is_data_error(e):  # the result cannot be stored: fail the job
                 log.error("job %s: result not storable (%s); failing it", job_id, type(e).__name__)

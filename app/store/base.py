@@ -91,6 +91,23 @@ class JobStore(ABC):
     @abstractmethod
     def get_result(self, job_id: str) -> dict[str, Any] | None: ...
 
+    # webhooks: target is "job:<id>" or "batch:<id>"
+    @abstractmethod
+    def set_webhook(self, target: str, url: str) -> None:
+        """Register the callback of a job or batch (state pending, no attempt)."""
+
+    @abstractmethod
+    def claim_webhook(self, target: str) -> str | None:
+        """pending -> sending, atomically; the URL when this call claimed it, else None (sent once)."""
+
+    @abstractmethod
+    def record_webhook(self, target: str, attempts: list[dict[str, Any]], *, done: bool) -> None:
+        """Store the delivery attempts so far; ``done`` when no attempt follows (state done)."""
+
+    @abstractmethod
+    def get_webhook(self, target: str) -> dict[str, Any] | None:
+        """{"url", "state", "attempts"} or None."""
+
     # batches
     @abstractmethod
     def get_batch(self, batch_id: str) -> dict[str, Any] | None:

@@ -88,6 +88,15 @@ results_t = Table(
     Column("payload", JsonType, nullable=False),
 )
 
+webhooks_t = Table(
+    "webhooks", metadata,
+    Column("target", String(80), primary_key=True),
+    Column("url", String(2000), nullable=False),
+    Column("state", String(16), nullable=False),
+    Column("attempts", JsonType, nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+)
+
 _id_lock = threading.Lock()
 _last_us = 0
 
@@ -302,6 +311,30 @@ class SqlStore(JobStore):
         with self.engine.connect() as c:
             r = c.execute(select(results_t.c.payload).where(results_t.c.job_id == job_id)).first()
         return None if r is None else r[0]
+
+    # ------------------------------------------------------------------ webhooks
+    def set_webhook(self, target: str, url: str) -> None:
+        with self.engine.begin() as c:
+            c.execute(insert(webhooks_t), [{"target": target, "url": url, "state": "pending", "attempts": [],
+                                            "created_at": utcnow()}])
+
+    def claim_webhook(self, target: str) -> str | None:
+        with self.engine.begin() as c:
+            claimed = c.execute(update(webhooks_t).where(webhooks_t.c.target == target,
+                                                         webhooks_t.c.state == "pending").values(state="sending"))
+            if claimed.rowcount != 1:
+                return None
+            return c.execute(select(webhooks_t.c.url).where(webhooks_t.c.target == target)).scalar_one()
+
+    def record_webhook(self, target: str, attempts: list[dict[str, Any]], *, done: bool) -> None:
+        with self.engine.begin() as c:
+            c.execute(update(webhooks_t).where(webhooks_t.c.target == target)
+                      .values(attempts=attempts, **({"state": "done"} if done else {})))
+
+    def get_webhook(self, target: str) -> dict[str, Any] | None:
+        with self.engine.connect() as c:
+            r = c.execute(select(webhooks_t).where(webhooks_t.c.target == target)).first()
+        return None if r is None else {"url": r.url, "state": r.state, "attempts": r.attempts}
 
     # ------------------------------------------------------------------ batches
     def get_batch(self, batch_id: str) -> dict[str, Any] | None:
