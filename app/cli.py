@@ -1,10 +1,12 @@
-"""The ``aqf`` command: ``aqf serve`` (the service) and ``aqf fit`` (one job, no server)."""
+"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf fit`` (one job, no server), ``aqf simulate``
+(demo data) and ``aqf submit`` (a cohort to a running server)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -45,6 +47,12 @@ def _fit(args: argparse.Namespace) -> int:
         series_list = read_series(upload, tolerance=settings.sampling_tolerance)
         cfg_data: Any = {} if args.config is None else json.loads(Path(args.config).read_text(encoding="utf-8"))
         specs = pair_with_config(series_list, parse_config_json(cfg_data, prefix="config"))
+        if args.out is not None:
+            from .cohort_files import fit_cohort
+
+            counts = fit_cohort(specs, Path(args.out))
+            sys.stdout.write(f"wrote {args.out}: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + "\n")
+            return 0 if counts["failed"] == 0 else 1
         out = [{"subject_id": s.series.get("subject_id"), **run_job(s.series, s.config)} for s in specs]
     except ProblemError as e:
         json.dump({"status": e.status, "title": e.title, "detail": e.detail, "errors": e.errors}, sys.stderr, indent=2)
@@ -80,6 +88,15 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _submit(args: argparse.Namespace) -> int:
+    from .client import submit
+
+    return submit([Path(f) for f in args.files], server=args.server,
+                  config=None if args.config is None else Path(args.config), wait_for=args.wait,
+                  out=None if args.out is None else Path(args.out), token=os.environ.get("AQF_TOKEN"),
+                  unit=args.unit)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="aqf", description="AQF identification of the daily body-temperature model")
     sub = p.add_subparsers(dest="command", required=True)
@@ -89,12 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=True)
     s.set_defaults(func=_serve)
-    f = sub.add_parser("fit", help="run one job without a server; JSON to stdout")
+    f = sub.add_parser("fit", help="run the jobs of a CSV here, no server; JSON to stdout, or files with --out")
     f.add_argument("series", metavar="SERIES.csv", help="CSV with time, temperature (and subject_id, unit)")
     f.add_argument("--config", metavar="CONFIG.json", help="a model config as for POST /v1/model-configs")
     f.add_argument("--unit", choices=["Cel", "[degF]"], help="unit when the CSV has no unit column")
     f.add_argument("--interval-minutes", type=float, default=None)
     f.add_argument("--compact", action="store_true", help="one-line JSON")
+    f.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
+                                                "(as aqf submit --out), with progress on stderr")
     f.set_defaults(func=_fit)
     m = sub.add_parser("simulate", help="write a synthetic multi-subject CSV to stdout (demo data)")
     m.add_argument("--subjects", type=int, default=1)
@@ -107,6 +126,15 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--u-star", type=float, default=36.0, help="true daily mean, Cel")
     m.add_argument("--prefix", default="S", help="subject id prefix")
     m.set_defaults(func=_simulate)
+    c = sub.add_parser("submit", help="upload a cohort to a server as one batch; follow it and fetch the answers")
+    c.add_argument("files", nargs="+", metavar="FILE", help="CSV (one or many subjects), series JSON or FHIR Bundle")
+    c.add_argument("--server", required=True, metavar="URL", help="base URL of the service, e.g. http://host:8000")
+    c.add_argument("--config", metavar="CONFIG.json", help="a model config as for POST /v1/model-configs")
+    c.add_argument("--unit", choices=["Cel", "[degF]"], help="unit of CSV files without a unit column")
+    c.add_argument("--wait", action="store_true", help="show progress until every job has finished")
+    c.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
+                                                "(implies --wait)")
+    c.set_defaults(func=_submit)
     args = p.parse_args(argv)
     try:
         return int(args.func(args))
