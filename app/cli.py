@@ -9,7 +9,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_origin
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -31,50 +31,105 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Exit codes of ``aqf fit``: every subject fitted; some not; none (or the input unreadable).
+EXIT_ALL_FITTED, EXIT_NONE_FITTED, EXIT_SOME_FAILED = 0, 2, 3
+
+
+def _problem_json(e: Any) -> dict[str, Any]:
+    return {"status": e.status, "title": e.title, "detail": e.detail, "errors": e.errors}
+
+
+def _upload_options(args: argparse.Namespace) -> Any:
+    """The :class:`~app.domain.ingest.UploadOptions` of the flags given (the names of the query)."""
+    from .domain.ingest import UploadOptions
+
+    given = {name: getattr(args, name) for name in UploadOptions.model_fields if getattr(args, name) is not None}
+    return UploadOptions.model_validate(given)
+
+
+def _media_type(args: argparse.Namespace) -> str:
+    from .domain.ingest import CSV_FORMAT, FHIR_FORMAT
+
+    fmt = args.format or ("fhir" if args.series.lower().endswith(".json") else "csv")
+    return (FHIR_FORMAT if fmt == "fhir" else CSV_FORMAT).media_types[0]
+
+
+def _report_not_fitted(rejected: list) -> None:
+    for r in rejected:
+        label = "the series" if r.subject_id is None else f"subject {r.subject_id!r}"
+        sys.stderr.write(f"aqf fit: {label} not fitted: {r.problem.detail}\n")
+
+
 def _fit(args: argparse.Namespace) -> int:
-    """The jobs of a CSV (one per subject) with one config, run here: the same domain calls as the service."""
+    """The jobs of a file (one per subject) with one config, run here: the same domain calls as
+    the service. Every subject that can be fitted is; each other one is reported on stderr."""
+    from pydantic import ValidationError
+
     from .domain.configs import parse_config_json
-    from .domain.ingest import CSV_FORMAT, Upload, UploadOptions, read_series
+    from .domain.ingest import Rejected, Upload, read_series, require_usable
     from .domain.jobs import run_job
+    from .domain.results import failure_document
     from .domain.specs import pair_with_config
-    from .problems import ProblemError
+    from .problems import ProblemError, invalid, pydantic_errors
     from .settings import get_settings
 
     settings = get_settings()
     try:
-        options = UploadOptions(unit=args.unit, interval_minutes=args.interval_minutes)
-        upload = Upload(CSV_FORMAT.media_types[0], Path(args.series).read_bytes(), options)
-        series_list = read_series(upload, tolerance=settings.sampling_tolerance)
+        options = _upload_options(args)
+        upload = Upload(_media_type(args), Path(args.series).read_bytes(), options)
+        read = read_series(upload, tolerance=settings.sampling_tolerance)
         cfg_data: Any = {} if args.config is None else json.loads(Path(args.config).read_text(encoding="utf-8"))
-        specs = pair_with_config(series_list, parse_config_json(cfg_data, prefix="config"))
+        plan = pair_with_config(read.payloads, parse_config_json(cfg_data, prefix="config"))
+        plan.rejected[:0] = read.rejected
+        require_usable(len(plan.specs), plan.rejected)
         if args.out is not None:
             from .cohort_files import fit_cohort
 
-            counts = fit_cohort(specs, Path(args.out))
+            _report_not_fitted(plan.rejected)
+            counts = fit_cohort(plan.specs, Path(args.out))
             sys.stdout.write(f"wrote {args.out}: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + "\n")
-            return 0 if counts["failed"] == 0 else 1
-        out = [{"subject_id": s.series.get("subject_id"), **run_job(s.series, s.config)} for s in specs]
-    except ProblemError as e:
-        json.dump({"status": e.status, "title": e.title, "detail": e.detail, "errors": e.errors}, sys.stderr, indent=2)
+            if counts["succeeded"] == 0:
+                return EXIT_NONE_FITTED
+            return EXIT_SOME_FAILED if counts["failed"] or plan.rejected else EXIT_ALL_FITTED
+    except ValidationError as e:
+        json.dump(_problem_json(invalid(pydantic_errors(e.errors()))), sys.stderr, indent=2)
         sys.stderr.write("\n")
-        return 2
-    except (OSError, json.JSONDecodeError) as e:
+        return EXIT_NONE_FITTED
+    except ProblemError as e:
+        json.dump(_problem_json(e), sys.stderr, indent=2)
+        sys.stderr.write("\n")
+        return EXIT_NONE_FITTED
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         sys.stderr.write(f"aqf fit: {e}\n")
-        return 2
-    json.dump(out[0] if len(out) == 1 else out, sys.stdout, indent=None if args.compact else 2, allow_nan=False)
-    sys.stdout.write("\n")
-    return 0
+        return EXIT_NONE_FITTED
+    out, failed = [], list(plan.rejected)
+    for spec in plan.specs:
+        subject = spec.series.get("subject_id")
+        try:
+            out.append({"subject_id": subject, **run_job(spec.series, spec.config)})
+        except Exception as e:  # a job that fails is that subject's failure, as in the service
+            doc = failure_document(e)
+            failed.append(Rejected(subject, ProblemError(doc["status"], doc["detail"], errors=doc["errors"])))
+    _report_not_fitted(failed)
+    if out:
+        json.dump(out[0] if len(out) == 1 and not failed else out, sys.stdout,
+                  indent=None if args.compact else 2, allow_nan=False)
+        sys.stdout.write("\n")
+    if not out:
+        return EXIT_NONE_FITTED
+    return EXIT_SOME_FAILED if failed else EXIT_ALL_FITTED
 
 
 def _simulate(args: argparse.Namespace) -> int:
     """Synthetic cohort CSV (subject_id, time, temperature) from the 4dDRCM, for demos and tests."""
-    from datetime import timedelta
+    from datetime import datetime, timedelta
 
     import aqf
 
-    from .domain.ingest import parse_time
-
-    start = parse_time(args.start)
+    start = datetime.fromisoformat(args.start)
+    if start.utcoffset() is None:
+        sys.stderr.write("aqf simulate: --start needs a UTC offset (e.g. 2024-03-01T00:00:00+00:00)\n")
+        return 2
     model = aqf.Drcm4(tau=args.interval_minutes, period=1440.0, R=0.125**2, u_star=args.u_star)
     n = int(round(args.days * 1440.0 / args.interval_minutes))
     out = sys.stdout
@@ -86,6 +141,22 @@ def _simulate(args: argparse.Namespace) -> int:
             t = (start + timedelta(minutes=args.interval_minutes * k)).isoformat()
             out.write(f"{sid},{t},{v:.4f}\n")
     return 0
+
+
+def _upload_flags(parser: argparse.ArgumentParser) -> None:
+    """The reading options as flags, named as the query parameters (``--time-column`` or
+    ``--time_column``); the help is the option's description."""
+    from .domain.ingest import UploadOptions
+
+    for name, info in UploadOptions.model_fields.items():
+        flags = [f"--{name.replace('_', '-')}"] + ([f"--{name}"] if "_" in name else [])
+        if info.annotation is bool:
+            parser.add_argument(*flags, dest=name, action="store_const", const=True, default=None,
+                                help=info.description)
+        else:
+            kind = float if name == "interval_minutes" else str
+            choices = get_args(info.annotation) if get_origin(info.annotation) is Literal else None
+            parser.add_argument(*flags, dest=name, type=kind, choices=choices, default=None, help=info.description)
 
 
 def _submit(args: argparse.Namespace) -> int:
@@ -106,11 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=True)
     s.set_defaults(func=_serve)
-    f = sub.add_parser("fit", help="run the jobs of a CSV here, no server; JSON to stdout, or files with --out")
-    f.add_argument("series", metavar="SERIES.csv", help="CSV with time, temperature (and subject_id, unit)")
+    f = sub.add_parser("fit", help="fit every subject of a file without a server; JSON to stdout",
+                       description="Exit codes: 0 every subject fitted; 3 some subjects could not be read or "
+                                   "fitted (each reported on stderr); 2 none (the problem on stderr).")
+    f.add_argument("series", metavar="SERIES", help="CSV (one series per subject) or FHIR R4 JSON (.json)")
     f.add_argument("--config", metavar="CONFIG.json", help="a model config as for POST /v1/model-configs")
-    f.add_argument("--unit", choices=["Cel", "[degF]"], help="unit when the CSV has no unit column")
-    f.add_argument("--interval-minutes", type=float, default=None)
+    f.add_argument("--format", choices=["csv", "fhir"], help="the file's format (default: fhir for .json, else csv)")
+    _upload_flags(f)
     f.add_argument("--compact", action="store_true", help="one-line JSON")
     f.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
                                                 "(as aqf submit --out), with progress on stderr")

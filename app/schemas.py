@@ -9,6 +9,9 @@ from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, PositiveFloat
 
 from .store.base import JobStatus
 
+#: Longest subject id a series keeps (an upload's longer ids are refused per subject).
+SUBJECT_ID_MAX_LENGTH = 200
+
 # A measurement: a JSON number (never a string), finite; null marks a missing sample.
 Measurement = Annotated[float | None, Field(strict=True, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -44,8 +47,9 @@ class Sample(_In):
 class SeriesCreate(_In):
     """One series: regular `values` from `start` every `interval_minutes`, or timestamped `samples`."""
 
-    subject_id: str | None = Field(default=None, max_length=200)
-    unit: Literal["Cel", "[degF]"] = Field(description="UCUM unit of the values")
+    subject_id: str | None = Field(default=None, max_length=SUBJECT_ID_MAX_LENGTH)
+    unit: str = Field(max_length=40, description="UCUM unit of the values: Cel or [degF] (or a synonym: C, °C, "
+                                                 "degC, celsius, F, °F, degF)")
     start: AwareDatetime | None = Field(default=None, description="RFC 3339 time of values[0]")
     interval_minutes: PositiveFloat | None = Field(default=None, allow_inf_nan=False)
     values: list[Measurement] | None = None
@@ -67,28 +71,65 @@ class SeriesCreate(_In):
     )
 
 
+class ArtefactPublic(BaseModel):
+    kind: Literal["detachment", "spike"]
+    first_slot: int
+    last_slot: int
+    start: datetime = Field(description="time of the first slot, in the series' zone")
+    n_slots: int
+
+
 class SeriesSummary(BaseModel):
     id: str
     subject_id: str | None
     unit: str = Field(description="unit of the upload; values are stored in Cel")
-    start: datetime
+    zone: str | None = Field(default=None, description="the series' zone: an IANA name, or the UTC offset of its "
+                                                       "first timestamp (+01:00)")
+    start: datetime = Field(description="time of the first slot, in the series' zone")
     end: datetime
     interval_minutes: float
     span_minutes: float
     n_samples: int = Field(description="grid length, missing samples included")
     n_observed: int
-    missing_samples: int
+    missing_samples: int = Field(description="missing slots (not measured, absent, or artefacts)")
     gaps: int = Field(description="runs of missing samples")
+    dst_notes: list[str] = Field(default=[], description="daylight-saving events met: UTC offset changes, "
+                                                         "skipped or repeated wall times and how they were read")
+    resampled_from: int | None = Field(default=None, description="with resample: the samples averaged onto the "
+                                                                 "grid; else null")
+    samples_per_slot_max: int | None = Field(default=None, description="with resample: most samples in one slot")
+    artefacts: list[ArtefactPublic] = Field(default=[], description="runs of slots marked missing as artefacts")
+    artefact_slots: int = Field(default=0, description="slots marked missing as artefacts")
+    skipped: list[FieldErrorPublic] = Field(default=[], description="input items of this subject left out on "
+                                                                    "purpose (e.g. entered-in-error), at most 50")
+    skipped_count: int = 0
     created_at: datetime
 
 
 class SeriesPublic(SeriesSummary):
     values: list[float | None] = Field(description="the grid in Cel; null = missing")
+    samples_per_slot: list[int] | None = Field(default=None, description="with resample: the samples averaged "
+                                                                         "into each slot")
+
+
+class SubjectStatus(BaseModel):
+    """What became of one subject of an upload."""
+
+    subject_id: str | None
+    status: Literal["stored", "rejected"]
+    series_id: str | None = None
+    error: ProblemPublic | None = Field(default=None, description="why the subject was rejected (422 problem)")
 
 
 class SeriesCreated(BaseModel):
-    ids: list[str]
-    items: list[SeriesSummary]
+    ids: list[str] = Field(description="the stored series, in the order of the file")
+    items: list[SeriesSummary] = Field(description="summaries of the stored series")
+    subjects: list[SubjectStatus] = Field(default=[], description="every subject of the upload: the stored ones "
+                                                                  "(in the order of the file), then the "
+                                                                  "rejected ones with their reasons")
+    skipped: list[FieldErrorPublic] = Field(default=[], description="input items that belong to no series "
+                                                                    "(e.g. FHIR entries that are not body "
+                                                                    "temperatures), at most 50")
 
 
 # ----------------------------------------------------------------------------- configs
@@ -198,10 +239,24 @@ class BatchCreate(_In):
     jobs: list[JobCreate] = Field(min_length=1)
 
 
+class BatchItem(BaseModel):
+    """What became of one job of a batch (one subject of an upload)."""
+
+    subject_id: str | None
+    status: Literal["submitted", "rejected"]
+    job_id: str | None = None
+    series_id: str | None = None
+    error: ProblemPublic | None = Field(default=None, description="why the subject was rejected (422 problem)")
+
+
 class BatchCreated(BaseModel):
     id: str
     job_ids: list[str]
     series_ids: list[str]
+    submitted: int = Field(description="jobs submitted")
+    rejected: int = Field(description="subjects rejected (see items)")
+    items: list[BatchItem] = Field(description="every job or subject: the submitted ones (in the order of the "
+                                               "input), then the rejected ones with their reasons")
     links: dict[str, str]
 
 
@@ -247,8 +302,11 @@ class Circadian(BaseModel):
     predicted_curve: list[float | None]
     component: list[float | None]
     amplitude: float | None
-    acrophase_clock: str | None
-    acrophase_minutes: float | None
+    acrophase_clock: str | None = Field(description="HH:MM of the peak in the series' zone (its start's offset)")
+    acrophase_clock_utc: str | None = Field(default=None, description="HH:MM of the peak in UTC")
+    acrophase_minutes: float | None = Field(description="minutes after local midnight")
+    times_utc: list[str] = Field(default=[], description="the times of the samples in UTC (times: in the series' "
+                                                         "zone, with the offset in force then)")
 
 
 class Whiteness(BaseModel):
@@ -313,6 +371,7 @@ class ResultPublic(BaseModel):
     series_id: str
     config_id: str
     unit: str = "Cel"
+    zone: str | None = Field(default=None, description="the series' zone the local times are given in")
     theta: ThetaPair
     std_errors: ThetaPair
     method: str

@@ -144,8 +144,9 @@ def test_bad_nan_or_infinite_value(app_client, token):
     assert_problem(post_json(app_client, "/v1/series", body), 422, "values[1]")
 
 
-def test_bad_nan_in_csv(app_client):
-    text = "time,temperature\n2024-03-01T00:00:00Z,36.5\n2024-03-01T00:05:00Z,nan\n"
+def test_bad_infinite_value_in_csv(app_client):
+    # NaN, NA, null and an empty cell are missing samples (aqf.io.read_csv); an infinity is refused
+    text = "time,temperature\n2024-03-01T00:00:00Z,36.5\n2024-03-01T00:05:00Z,inf\n"
     assert_problem(app_client.post("/v1/series?unit=Cel", content=text, headers={"content-type": "text/csv"}),
                    422, "line 3.temperature")
 
@@ -216,9 +217,13 @@ def test_bad_unit_missing_or_unknown(app_client):
 def test_bad_physiologically_impossible(app_client):
     doc = assert_problem(app_client.post("/v1/series", json=series_json([36.5, 46.0, 36.5])), 422, "values[1]")
     assert "25-45" in doc["detail"]
-    assert_problem(app_client.post("/v1/series", json=series_json([36.5, 24.0])), 422, "values[1]")
+    # below the range: refused with artefacts=keep; marked as a probe detachment by default
+    assert_problem(app_client.post("/v1/series?artefacts=keep", json=series_json([36.5, 24.0])), 422, "values[1]")
+    item = app_client.post("/v1/series", json=series_json([36.5, 24.0, 36.5])).json()["items"][0]
+    assert item["artefact_slots"] == 1 and item["artefacts"][0]["kind"] == "detachment"
     # 36.5 read as Fahrenheit is 2.5 C
-    assert_problem(app_client.post("/v1/series", json=series_json([98.0, 36.5], unit="[degF]")), 422, "values[1]")
+    assert_problem(app_client.post("/v1/series?artefacts=keep", json=series_json([98.0, 36.5], unit="[degF]")),
+                   422, "values[1]")
     text = csv_text({"A": [36.5, 36.6, 50.0]})
     assert_problem(app_client.post("/v1/series?unit=Cel", content=text, headers={"content-type": "text/csv"}),
                    422, "line 4.temperature")
@@ -289,7 +294,7 @@ def test_bad_unobservable_with_the_series_interval(app_client):
 
 @pytest.mark.parametrize("text,field", [
     ("", "csv"),
-    ("when,temp\n2024-03-01T00:00:00Z,36.5\n", "csv.time"),
+    ("when,temp\n2024-03-01T00:00:00Z,36.5\n", "time_column"),
     ("time,temperature\n2024-03-01T00:00:00Z,36.5,extra\n", "line 2"),
     ("time,temperature\nyesterday,36.5\n", "line 2.time"),
     ("time,temperature\n2024-03-01T00:00:00,36.5\n", "line 2.time"),

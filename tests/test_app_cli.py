@@ -9,7 +9,7 @@ import sys
 from app_helpers import REPO, csv_text, simulated
 
 from app.domain.configs import parse_config_json
-from app.domain.ingest import parse_series_csv
+from app.domain.ingest import CSV_FORMAT, Upload, UploadOptions, read_series
 from app.domain.jobs import run_job
 
 
@@ -23,7 +23,8 @@ def test_fit_prints_the_job_result(tmp_path):
                        cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
-    series = parse_series_csv(csv_path.read_text(), unit=None, interval=None, tolerance=0.1)[0]
+    upload = Upload(CSV_FORMAT.media_types[0], csv_path.read_bytes(), UploadOptions())
+    series = read_series(upload, tolerance=0.1).payloads[0]
     want = run_job(series, parse_config_json({"identification_window": "first 12 h"}))
     assert out["subject_id"] == "A" and out["identification_samples"] == 144
     assert out["theta"] == want["theta"] and out["daily_mean"] == want["daily_mean"]

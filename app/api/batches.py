@@ -9,21 +9,23 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
-from ..domain.ingest import CSV_FORMAT, JSON_FORMAT, Upload, UploadOptions, format_of
+from ..domain.ingest import CSV_FORMAT, FHIR_FORMAT, JSON_FORMAT, Upload, UploadOptions, format_of
 from ..domain.notify import check_callback
 from ..domain.specs import get_or_404, resolve_batch, submit_jobs
 from ..problems import field_error, invalid, pydantic_errors
-from ..schemas import BatchCreated, BatchPublic
+from ..schemas import BatchCreated, BatchItem, BatchPublic
 from ..store.base import FINISHED_STATUSES
-from .common import IdPath, media_type, problem_responses, upload_bodies
+from .common import IdPath, media_type, problem_public, problem_responses, upload_bodies
 from .deps import ExecutorDep, SettingsDep, StoreDep
 
 router = APIRouter(prefix="/v1", tags=["batches"])
 
 _MULTIPART = {"schema": {"type": "object", "required": ["file"], "properties": {
-    "file": {"type": "string", "format": "binary", "description": "the multi-subject CSV"},
-    "config_id": {"type": "string"}, "unit": {"type": "string", "enum": ["Cel", "[degF]"]},
-    "interval_minutes": {"type": "number"}}}}
+    "file": {"type": "string", "format": "binary",
+             "description": "the multi-subject file: CSV, or FHIR JSON (part type application/fhir+json, or a "
+                            "file name ending in .json)"},
+    "config_id": {"type": "string"},
+    **UploadOptions.model_json_schema()["properties"]}}}
 _JOB_SPECS = {"schema": {"anyOf": [{"$ref": "#/components/schemas/BatchCreate"},
                                    {"type": "array", "items": {"$ref": "#/components/schemas/JobCreate"}}]}}
 
@@ -50,20 +52,26 @@ async def read_batch_upload(
     form = await request.form()
     file = form.get("file")
     if file is None or isinstance(file, str):
-        raise invalid([field_error("file", "a multipart batch needs the CSV as the 'file' field")])
+        raise invalid([field_error("file", "a multipart batch needs the series file as the 'file' field")])
     fields = {k: v for k in UploadOptions.model_fields if (v := _form_str(form, k)) is not None}
     try:
         merged = UploadOptions.model_validate({**fields, **options.model_dump(exclude_none=True)})
     except ValidationError as e:
         raise invalid(pydantic_errors(e.errors())) from None
     part_type = (file.content_type or "").split(";")[0].strip().lower()
-    if format_of(part_type) in (None, JSON_FORMAT):  # a file part is a series file: CSV unless it names a format
-        part_type = CSV_FORMAT.media_types[0]
+    if format_of(part_type) in (None, JSON_FORMAT):  # a file part is a series file: FHIR if .json, else CSV
+        is_json = (file.filename or "").lower().endswith(".json")
+        part_type = (FHIR_FORMAT if is_json else CSV_FORMAT).media_types[0]
     return BatchUpload(Upload(part_type, await file.read(), merged), config_id or _form_str(form, "config_id"))
 
 
 @router.post("/batches", status_code=202, response_model=BatchCreated,
-             summary="Submit many jobs: a JSON list of job specs, or a multi-subject CSV with a config id",
+             summary="Submit many jobs: a JSON list of job specs, or a multi-subject CSV or FHIR upload with a "
+                     "config id",
+             description="An upload stores and submits every subject that can be used and reports each other one "
+                         "in `items` (status `rejected` with its problem): 202 when at least one job was "
+                         "submitted, 422 listing every subject's problem when none was. A JSON list of job "
+                         "specs is accepted whole or refused whole.",
              responses=problem_responses(400, 404, 413, 422),
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
                  **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
@@ -73,15 +81,20 @@ async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)],
                                                                  "POSTed a signed batch.finished event when every "
                                                                  "job has finished")] = None) -> BatchCreated:
     check_callback(callback_url, settings)
-    specs = await run_in_threadpool(resolve_batch, body.upload, config_id=body.config_id, store=store,
-                                    tolerance=settings.sampling_tolerance)
-    for i, spec in enumerate(specs):
+    plan = await run_in_threadpool(resolve_batch, body.upload, config_id=body.config_id, store=store,
+                                   tolerance=settings.sampling_tolerance)
+    for i, spec in enumerate(plan.specs):
         check_callback(spec.callback_url, settings, field=f"jobs[{i}].callback_url")
-    batch_id, jobs = await run_in_threadpool(submit_jobs, specs, store=store, executor=executor, batch=True,
+    batch_id, jobs = await run_in_threadpool(submit_jobs, plan.specs, store=store, executor=executor, batch=True,
                                              batch_callback_url=callback_url)
     response.headers["Location"] = f"/v1/batches/{batch_id}"
+    items = [BatchItem(subject_id=s.series.get("subject_id"), status="submitted", job_id=j["id"],
+                       series_id=j["series_id"]) for s, j in zip(plan.specs, jobs)]
+    items += [BatchItem(subject_id=r.subject_id, status="rejected", error=problem_public(r.problem))
+              for r in plan.rejected]
     return BatchCreated(id=batch_id, job_ids=[j["id"] for j in jobs],  # type: ignore[arg-type]
-                        series_ids=[j["series_id"] for j in jobs], links=_batch_links(batch_id))  # type: ignore[arg-type]
+                        series_ids=[j["series_id"] for j in jobs], submitted=len(jobs), rejected=len(plan.rejected),
+                        items=items, links=_batch_links(batch_id))  # type: ignore[arg-type]
 
 
 def _batch_links(batch_id: str) -> dict[str, str]:

@@ -7,8 +7,10 @@ from typing import Annotated, Any
 
 from fastapi import Path, Request
 
-from ..domain.ingest import FORMATS
-from ..schemas import JobLinks, JobPublic, ModelConfigPublic, ProblemPublic, SeriesCreated, SeriesPublic, SeriesSummary
+from ..domain.ingest import FORMATS, SeriesRead
+from ..problems import ProblemError, problem_document
+from ..schemas import (JobLinks, JobPublic, ModelConfigPublic, ProblemPublic, SeriesCreated, SeriesPublic,
+                       SeriesSummary, SubjectStatus)
 
 IdPath = Annotated[str, Path(min_length=1, max_length=64)]
 
@@ -37,8 +39,18 @@ def media_type(request: Request) -> str:
     return request.headers.get("content-type", "").split(";")[0].strip().lower()
 
 
-def series_created(records: list[dict[str, Any]]) -> SeriesCreated:
-    return SeriesCreated(ids=[r["id"] for r in records], items=[SeriesSummary.model_validate(r) for r in records])
+def problem_public(e: ProblemError) -> ProblemPublic:
+    """A problem as a part of a document (a rejected subject's reason)."""
+    return ProblemPublic.model_validate(problem_document(e.status, e.detail, errors=e.errors, type_=e.type,
+                                                         title=e.title))
+
+
+def series_created(records: list[dict[str, Any]], read: SeriesRead) -> SeriesCreated:
+    subjects = [SubjectStatus(subject_id=r.get("subject_id"), status="stored", series_id=r["id"]) for r in records]
+    subjects += [SubjectStatus(subject_id=r.subject_id, status="rejected", error=problem_public(r.problem))
+                 for r in read.rejected]
+    return SeriesCreated(ids=[r["id"] for r in records], items=[SeriesSummary.model_validate(r) for r in records],
+                         subjects=subjects, skipped=read.skipped)  # type: ignore[arg-type]
 
 
 def series_public(rec: dict[str, Any]) -> SeriesPublic:

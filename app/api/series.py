@@ -17,16 +17,21 @@ router = APIRouter(prefix="/v1", tags=["series"])
 
 
 @router.post("/series", status_code=201, response_model=SeriesCreated,
-             summary="Upload one series (JSON) or one or several (CSV)", responses=problem_responses(400, 413, 422),
+             summary="Upload one series (JSON) or one or several (CSV, FHIR)",
+             description="Every subject that can be read is stored; each other one is listed in `subjects` with "
+                         "status `rejected` and its problem. 201 when at least one series was stored, 422 "
+                         "listing every subject's problem when none was.",
+             responses=problem_responses(400, 413, 422),
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies()}})
 async def create_series(request: Request, response: Response, store: StoreDep, settings: SettingsDep,
                         options: Annotated[UploadOptions, Query()]) -> SeriesCreated:
     upload = Upload(media_type(request), await request.body(), options)
-    payloads = await run_in_threadpool(read_series, upload, tolerance=settings.sampling_tolerance)
-    records = await run_in_threadpool(store.create_series, payloads)
+    read = await run_in_threadpool(read_series, upload, tolerance=settings.sampling_tolerance)
+    read.require_some()
+    records = await run_in_threadpool(store.create_series, read.payloads)
     if len(records) == 1:
         response.headers["Location"] = f"/v1/series/{records[0]['id']}"
-    return series_created(records)
+    return series_created(records, read)
 
 
 @router.get("/series/{series_id}", response_model=SeriesPublic, responses=problem_responses(404))

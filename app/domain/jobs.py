@@ -7,7 +7,6 @@ result document of :mod:`app.domain.results`.
 
 from __future__ import annotations
 
-from datetime import timedelta
 from typing import Any
 
 import numpy as np
@@ -16,7 +15,7 @@ import aqf
 from aqf.cosinor import cosinor
 
 from .configs import fit_options, model_arguments, window_samples
-from .ingest import format_time, parse_time
+from .ingest import series_times
 from .results import result_document
 
 
@@ -28,7 +27,7 @@ def series_array(series: dict[str, Any]) -> np.ndarray:
 def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     """Identify theta on the identification window, then estimate the states on the whole series."""
     interval = float(series["interval_minutes"])
-    start = parse_time(series["start"])
+    start, times, times_utc = series_times(series)
     z = series_array(series)
     n_id = window_samples(config, interval=interval, n_total=len(z))
     arguments = model_arguments(config, interval=interval)
@@ -36,8 +35,8 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     model = aqf.Drcm4(**arguments)
     fit = aqf.identify(model, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start)
-    times = [format_time(start + timedelta(minutes=interval * k)) for k in range(len(z))]
     document = result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
-                               times=times, identification_samples=n_id)
+                               times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
+                               identification_samples=n_id)
     document["cosinor"] = cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()
     return document

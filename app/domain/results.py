@@ -7,6 +7,7 @@ measurement values in their messages.
 from __future__ import annotations
 
 import math
+from datetime import datetime
 from typing import Any
 
 import aqf
@@ -29,18 +30,34 @@ def _pair(values: Any) -> dict[str, float | None]:
     return {"lambda": _num(values[0]), "sigma": _num(values[1])}
 
 
+def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
+    """"HH:MM" in UTC of a clock time given in minutes after midnight in the zone of ``start``
+    (its UTC offset at the start: the offset the local acrophase is counted in)."""
+    if acrophase_minutes is None:
+        return None
+    offset = start.utcoffset()
+    minutes = (acrophase_minutes - (offset.total_seconds() / 60.0 if offset else 0.0)) % 1440.0
+    return f"{int(minutes // 60):02d}:{int(minutes % 60):02d}"
+
+
 def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_arguments: dict[str, Any],
                     fit_options: dict[str, Any], config: dict[str, Any], times: list[str],
-                    identification_samples: int) -> dict[str, Any]:
+                    identification_samples: int, start: datetime, zone: str | None = None,
+                    times_utc: list[str] | None = None) -> dict[str, Any]:
     """What ``GET /v1/jobs/{id}/result`` shows (``ResultPublic`` without the ids).
 
-    ``times`` are the RFC 3339 times of the samples; ``model_arguments`` and ``fit_options``
-    are what :class:`aqf.Drcm4` and :func:`aqf.identify` were given.
+    ``times`` are the RFC 3339 times of the samples in the series' zone ``zone`` (the offset in
+    force at each), ``times_utc`` the same in UTC, ``start`` the aware time of the first;
+    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm4` and
+    :func:`aqf.identify` were given. The acrophase is a clock time in the series' zone
+    (``acrophase_clock``, counted in the offset of the start) and in UTC.
     """
     w = estimate.whiteness
     theta0 = fit_options["theta0"]
+    acrophase = _num(estimate.acrophase_minutes)
     return {
         "unit": "Cel",
+        "zone": zone,
         "theta": _pair(fit.theta),
         "std_errors": _pair(fit.std_errors),
         "method": str(fit.method),
@@ -77,7 +94,9 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "component": _nums(estimate.circadian),
             "amplitude": _num(estimate.amplitude),
             "acrophase_clock": estimate.acrophase_clock,
-            "acrophase_minutes": _num(estimate.acrophase_minutes),
+            "acrophase_clock_utc": clock_utc(acrophase, start) if estimate.acrophase_clock else None,
+            "acrophase_minutes": acrophase,
+            "times_utc": times_utc if times_utc is not None else [],
         },
         "diagnostics": {
             "whiteness": {

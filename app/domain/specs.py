@@ -7,17 +7,18 @@ executor only by their interfaces.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from pydantic import TypeAdapter, ValidationError
 
 from ..executor.base import Executor
-from ..problems import field_error, invalid, not_found, pydantic_errors, unsupported_media_type
+from ..problems import ProblemError, field_error, invalid, not_found, pydantic_errors, unsupported_media_type
 from ..schemas import BatchCreate, JobCreate
 from ..store.base import JobStore
 from .configs import check_pair, normalize_config
-from .ingest import JSON_FORMAT, Upload, accepted_media_types, decode_json, format_of, normalize_json
+from .ingest import (JSON_FORMAT, Rejected, Upload, accepted_media_types, decode_json, format_of, normalize_json,
+                     require_usable)
 
 
 @dataclass
@@ -79,19 +80,33 @@ def resolve_job_specs(data: Any, *, store: JobStore, tolerance: float) -> list[J
     return [resolve_job_spec(s, store=store, tolerance=tolerance, prefix=f"jobs[{i}]") for i, s in enumerate(specs)]
 
 
+@dataclass
+class BatchPlan:
+    """The jobs of a batch, and the subjects of an upload that cannot become one (with why)."""
+
+    specs: list[JobSpec]
+    rejected: list[Rejected] = field(default_factory=list)
+
+
 def pair_with_config(series_list: list[dict[str, Any]], config: dict[str, Any], *,
-                     config_id: str | None = None) -> list[JobSpec]:
-    """Every series of a multi-subject upload with one config, each pair checked (field ``series[i](subject S)``)."""
-    specs = []
-    for i, series in enumerate(series_list):
-        subject = series.get("subject_id")
-        check_pair(series, config, series_field=f"series[{i}]" + (f"(subject {subject})" if subject else ""))
-        specs.append(JobSpec(series, config, None, config_id))
-    return specs
+                     config_id: str | None = None) -> BatchPlan:
+    """Every series of a multi-subject upload with one config; a subject the config cannot
+    fit (too few samples for the window, ...) is rejected with its problem, the others kept."""
+    plan = BatchPlan([])
+    for series in series_list:
+        try:
+            check_pair(series, config, series_field="series")
+        except ProblemError as e:
+            plan.rejected.append(Rejected(series.get("subject_id"), e))
+            continue
+        plan.specs.append(JobSpec(series, config, None, config_id))
+    return plan
 
 
-def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tolerance: float) -> list[JobSpec]:
-    """A batch body -> validated pairs: JSON job specs, or the subjects of an upload with ``config_id``.
+def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tolerance: float) -> BatchPlan:
+    """A batch body -> validated pairs: JSON job specs (all or nothing), or the subjects of an
+    upload with ``config_id`` (every usable subject, the others rejected one by one; a 422 when
+    none is usable).
 
     A JSON body is a list of job specs; every other format is a multi-subject upload (the API
     hands a multipart body over as its file part).
@@ -100,11 +115,15 @@ def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tol
     if fmt is None:
         raise unsupported_media_type(upload.media_type, accepted_media_types("multipart/form-data"))
     if fmt is JSON_FORMAT:
-        return resolve_job_specs(decode_json(upload.content), store=store, tolerance=tolerance)
+        return BatchPlan(resolve_job_specs(decode_json(upload.content), store=store, tolerance=tolerance))
     if not config_id:
-        raise invalid([field_error("config_id", "a CSV batch needs config_id (query parameter or form field)")])
+        raise invalid([field_error("config_id", "an upload batch needs config_id (query parameter or form field)")])
     config = get_or_404(store.get_config, config_id, "model config", "config_id")["config"]
-    return pair_with_config(fmt.read(upload, tolerance), config, config_id=config_id)
+    read = fmt.read(upload, tolerance)
+    plan = pair_with_config(read.payloads, config, config_id=config_id)
+    plan.rejected[:0] = read.rejected
+    require_usable(len(plan.specs), plan.rejected)
+    return plan
 
 
 def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor, batch: bool,
