@@ -219,8 +219,9 @@ def test_bad_physiologically_impossible(app_client):
     assert "25-45" in doc["detail"]
     # below the range: refused with artefacts=keep; marked as a probe detachment by default
     assert_problem(app_client.post("/v1/series?artefacts=keep", json=series_json([36.5, 24.0])), 422, "values[1]")
-    item = app_client.post("/v1/series", json=series_json([36.5, 24.0, 36.5])).json()["items"][0]
-    assert item["artefact_slots"] == 1 and item["artefacts"][0]["kind"] == "detachment"
+    item = app_client.post("/v1/series", json=series_json([36.5, 36.6, 24.0, 24.1, 36.5])).json()["items"][0]
+    assert item["artefact_slots"] == 2 and item["artefacts"][0]["kind"] == "detachment"
+    assert app_client.get(f"/v1/series/{item['id']}").json()["values"][2:4] == [None, None]
     # 36.5 read as Fahrenheit is 2.5 C
     assert_problem(app_client.post("/v1/series?artefacts=keep", json=series_json([98.0, 36.5], unit="[degF]")),
                    422, "values[1]")

@@ -26,6 +26,8 @@ def test_berlin_autumn_change_in_local_time():
     assert rec.interval_minutes == 10.0 and rec.n_samples == 25 and rec.missing == 0
     assert rec.start == datetime(2024, 10, 26, 23, 0, tzinfo=UTC)
     assert rec.start.utcoffset() == timedelta(hours=2) and rec.zone == "Europe/Berlin"
+    # the end is 240 min after the start in UTC: 04:00 CET, not 05:00 (wall-clock arithmetic)
+    assert rec.end == datetime(2024, 10, 27, 3, 0, tzinfo=UTC) and rec.end.isoformat() == "2024-10-27T04:00:00+01:00"
     assert rec.values == pytest.approx(36.40 + 0.01 * np.arange(25))
     notes = " ".join(rec.dst_notes)
     assert "6 read as the first, 6 as the second occurrence" in notes

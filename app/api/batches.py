@@ -55,7 +55,7 @@ async def read_batch_upload(
         raise invalid([field_error("file", "a multipart batch needs the series file as the 'file' field")])
     fields = {k: v for k in UploadOptions.model_fields if (v := _form_str(form, k)) is not None}
     try:
-        merged = UploadOptions.model_validate({**fields, **options.model_dump(exclude_none=True)})
+        merged = UploadOptions.model_validate({**fields, **options.model_dump(exclude_unset=True)})
     except ValidationError as e:
         raise invalid(pydantic_errors(e.errors())) from None
     part_type = (file.content_type or "").split(";")[0].strip().lower()

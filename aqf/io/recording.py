@@ -74,10 +74,17 @@ class Recording:
     def n_samples(self) -> int:
         return len(self.values)
 
+    def slot_time(self, k: int) -> datetime:
+        """Time of slot k in the series' zone. The grid runs in UTC: the step is added to the
+        UTC time (aware arithmetic within one zone would add wall-clock time and be an hour off
+        after a daylight-saving change)."""
+        utc = self.start.astimezone(timezone.utc) + timedelta(minutes=self.interval_minutes * k)
+        return utc.astimezone(self.start.tzinfo)
+
     @property
     def end(self) -> datetime:
         """Time of the last slot."""
-        return self.start + timedelta(minutes=self.interval_minutes * (self.n_samples - 1))
+        return self.slot_time(self.n_samples - 1)
 
     @property
     def n_artefact_slots(self) -> int:
@@ -107,7 +114,7 @@ class Recording:
             "resampled_from": self.resampled_from,
             "samples_per_slot_max": None if self.samples_per_slot is None else int(self.samples_per_slot.max()),
             "artefacts": [{"kind": a.kind, "first_slot": a.first_slot, "last_slot": a.last_slot,
-                           "start": (self.start + timedelta(minutes=self.interval_minutes * a.first_slot)).isoformat(),
+                           "start": self.slot_time(a.first_slot).isoformat(),
                            "n_slots": a.n_slots} for a in self.artefacts],
             "artefact_slots": self.n_artefact_slots,
             "skipped": [{"field": f, "reason": r} for f, r in self.skipped],
