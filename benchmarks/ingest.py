@@ -68,57 +68,50 @@ def fhir_bundle(observations: int, patients: int = 100, interval_minutes: float 
     return json.dumps({"resourceType": "Bundle", "type": "collection", "entry": entries}).encode()
 
 
-def best(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
+def best(fn, repeats: int) -> tuple[float, float, object]:
+    """The best wall time of ``fn()`` over the repeats, the CPU time of the process in that run
+    (all its threads: with the other work of the machine it is what an idle machine's wall time
+    would be), and the result."""
+    runs, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
+        runs.append((time.perf_counter() - t0, time.process_time() - c0))
+    wall, cpu = min(runs)
+    return wall, cpu, out
 
 
-class _RecordingExecutor:
-    """Records the submitted job ids, runs nothing (the submission is what is measured)."""
+def api_batch_seconds(body: bytes, repeats: int) -> tuple[float, float, int]:
+    """Best wall time of POST /v1/batches with the cohort CSV (a fresh store each time), the
+    CPU time of that run and the jobs submitted."""
+    import warnings
 
-    def __init__(self) -> None:
-        self.submitted: list[str] = []
-
-    def start(self) -> None: ...
-
-    def shutdown(self) -> None: ...
-
-    def healthy(self) -> bool:
-        return True
-
-    def submit(self, job_id: str) -> None:
-        self.submitted.append(job_id)
-
-    def cancel(self, job_id: str) -> None: ...
-
-
-def api_batch_seconds(body: bytes, repeats: int) -> tuple[float, int]:
-    """Best wall time of POST /v1/batches with the cohort CSV (a fresh store each time)."""
+    warnings.filterwarnings("ignore", category=DeprecationWarning)  # the test client's httpx notice
     from fastapi.testclient import TestClient
 
     from app.main import create_app
     from app.settings import Settings
 
-    times, submitted = [], 0
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+    from app_helpers import NullExecutor  # records the submitted ids, runs nothing
+
+    runs, submitted = [], 0
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
             settings = Settings(database_url=f"sqlite:///{tmp}/bench.sqlite3", workers=1,
                                 max_body_bytes=len(body) + 1)
-            executor = _RecordingExecutor()
+            executor = NullExecutor()
             with TestClient(create_app(settings, executor=executor)) as client:
                 config_id = client.post("/v1/model-configs", json={}).json()["id"]
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 r = client.post(f"/v1/batches?config_id={config_id}&unit=Cel", content=body,
                                 headers={"content-type": "text/csv"})
-                times.append(time.perf_counter() - t0)
+                runs.append((time.perf_counter() - t0, time.process_time() - c0))
                 if r.status_code != 202:
                     raise SystemExit(f"POST /v1/batches answered {r.status_code}: {r.text[:500]}")
                 submitted = len(executor.submitted)
-    return min(times), submitted
+    wall, cpu = min(runs)
+    return wall, cpu, submitted
 
 
 def main(argv=None) -> int:
@@ -130,17 +123,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print(f"load average (start): {' '.join(f'{x:.2f}' for x in os.getloadavg())}; CPUs: {os.cpu_count()}")
     csv_bytes = cohort_csv(args.subjects)
-    seconds, result = best(lambda: aqf.io.read_csv(csv_bytes, unit="Cel"), args.repeats)
+    wall, cpu, result = best(lambda: aqf.io.read_csv(csv_bytes, unit="Cel"), args.repeats)
     rows = csv_bytes.count(b"\n") - 1
     print(f"aqf.io.read_csv: {args.subjects} subjects, {rows} rows, {len(csv_bytes) / 1e6:.1f} MB: "
-          f"{seconds:.2f} s ({len(result)} series read, {len(result.errors)} refused)")
+          f"{wall:.2f} s wall, {cpu:.2f} s CPU ({len(result)} series read, {len(result.errors)} refused)")
     fhir_bytes = fhir_bundle(args.observations)
-    seconds, result = best(lambda: aqf.io.read_fhir(fhir_bytes), args.repeats)
+    wall, cpu, result = best(lambda: aqf.io.read_fhir(fhir_bytes), args.repeats)
     print(f"aqf.io.read_fhir: {args.observations} Observations, {len(fhir_bytes) / 1e6:.1f} MB: "
-          f"{seconds:.2f} s ({len(result)} series read, {len(result.errors)} refused)")
+          f"{wall:.2f} s wall, {cpu:.2f} s CPU ({len(result)} series read, {len(result.errors)} refused)")
     if not args.no_api:
-        seconds, submitted = api_batch_seconds(csv_bytes, args.repeats)
-        print(f"POST /v1/batches (CSV, {args.subjects} subjects) -> 202: {seconds:.2f} s "
+        wall, cpu, submitted = api_batch_seconds(csv_bytes, args.repeats)
+        print(f"POST /v1/batches (CSV, {args.subjects} subjects) -> 202: {wall:.2f} s wall, {cpu:.2f} s CPU "
               f"({submitted} jobs submitted)")
     print(f"load average (end): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0

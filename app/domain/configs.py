@@ -236,7 +236,8 @@ def check_pair(series: dict[str, Any], config: dict[str, Any], *, series_field: 
     model = check_with_aqf(config, interval=interval, prefix=config_field)
     n_total = int(series["n_samples"])
     n_id = window_samples(config, interval=interval, n_total=n_total)
-    observed = sum(v is not None for v in series["values"][:n_id])
+    window = series["values"][:n_id]
+    observed = len(window) - window.count(None)  # list.count: C speed for a cohort of thousands
     need = aqf.min_samples(model)
     if observed < need:
         where = "the identification window" if n_id < n_total else "the series"
