@@ -86,7 +86,7 @@ def api_batch_seconds(body: bytes, repeats: int) -> tuple[float, float, int]:
     CPU time of that run and the jobs submitted."""
     import warnings
 
-    warnings.filterwarnings("ignore", category=DeprecationWarning)  # the test client's httpx notice
+    warnings.filterwarnings("ignore", message=".*httpx.*")  # the test client's notice about its HTTP library
     from fastapi.testclient import TestClient
 
     from app.main import create_app
