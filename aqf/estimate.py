@@ -25,6 +25,7 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
+from .smoother import ud_rts_smoother
 from .udfilter import UDFilterRun
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
@@ -64,6 +65,10 @@ class Estimate:
     standardized_innovations : (N,) r[t] / sqrt(B[t]); NaN where z[t] is missing.
     whiteness : Ljung-Box test of the standardized innovations.
     state : (N, n) x[t|t]; covariance : (N, n, n) P[t|t].
+    smoothed_curve, smoothed_circadian, smoothed_daily_mean, smoothed_daily_mean_std,
+    smoothed_state, smoothed_covariance : the same from the fixed-interval smoother
+        (x[t|N], P[t|N], every sample seen; :mod:`aqf.smoother`) with ``smooth=True``,
+        else None (``smoothed_circadian`` is None also for a model without a wave).
     """
 
     curve: np.ndarray
@@ -81,6 +86,12 @@ class Estimate:
     whiteness: Whiteness
     state: np.ndarray
     covariance: np.ndarray
+    smoothed_curve: np.ndarray | None = None
+    smoothed_circadian: np.ndarray | None = None
+    smoothed_daily_mean: np.ndarray | None = None
+    smoothed_daily_mean_std: np.ndarray | None = None
+    smoothed_state: np.ndarray | None = None
+    smoothed_covariance: np.ndarray | None = None
 
 
 def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
@@ -107,8 +118,10 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
     return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, float(np.var(x, ddof=1)))
 
 
-def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) -> Estimate:
-    """Filter the series with theta and summarise it.
+def estimate(
+    model: ParametrisedModel, theta, z, start: datetime | None = None, *, smooth: bool = False
+) -> Estimate:
+    """Filter the series with theta and summarise it (and smooth it with ``smooth``).
 
     Parameters
     ----------
@@ -118,6 +131,8 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
     theta : (p,) parameters, e.g. [lambda, sigma].
     z : (N,) measurements, NaN for missing samples.
     start : time of z[0], to express the acrophase as a clock time.
+    smooth : also run the fixed-interval smoother on the same pass (the RTS smoother in UD
+        factors, :func:`aqf.smoother.ud_rts_smoother`) and fill the ``smoothed_*`` fields.
 
     Returns
     -------
@@ -136,6 +151,7 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
     N = problem.z.shape[0]
     rhythm = problem.model.rhythm(x_f[-1], N - 1)
     amplitude, acrophase, clock = (None, None, None) if rhythm is None else _acrophase(rhythm, start)
+    smoothed = _smoothed_fields(problem, system, run) if smooth else {}
     return Estimate(
         curve=x_f @ system.H[0],
         predicted_curve=run.g[:N] @ system.H[0],
@@ -152,7 +168,23 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
         whiteness=ljung_box(std_innov),
         state=x_f,
         covariance=P_f,
+        **smoothed,
     )
+
+
+def _smoothed_fields(problem, system, run: UDFilterRun) -> dict:
+    """The ``smoothed_*`` fields of :class:`Estimate` from the UD RTS smoother on the filter pass."""
+    sm = ud_rts_smoother(system, run, problem.z)
+    readout = problem.model.readout
+    mean, mean_std = _component(readout.daily_mean, sm.state, sm.covariance)
+    return {
+        "smoothed_curve": sm.state @ system.H[0],
+        "smoothed_circadian": None if readout.circadian is None else sm.state @ readout.circadian,
+        "smoothed_daily_mean": mean,
+        "smoothed_daily_mean_std": mean_std,
+        "smoothed_state": sm.state,
+        "smoothed_covariance": sm.covariance,
+    }
 
 
 def _filtered(z: np.ndarray, h: np.ndarray, run: UDFilterRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

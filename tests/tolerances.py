@@ -65,3 +65,19 @@ RTOL_HAC_STATSMODELS = 1e-10
 #: coverage ~0.68 or ~0.9999) or the acrophase interval in radians instead of minutes
 #: falls far outside it.
 COSINOR_COVERAGE_BAND = (0.917, 0.983)
+
+#: The RTS smoother in UD factors (aqf.smoother) vs statsmodels' smoother and vs the
+#: conventional Rauch-Tung-Striebel smoother (tests/reference/rts.py): float64 algorithms
+#: for the same quantities, looser than the filter-vs-filter agreement because the
+#: references form P[t|N] as a difference (statsmodels P - P N P, the RTS
+#: P[t|t] + J (P[t+1|N] - P[t+1]) J^T with an explicit inverse), which cancels a diffuse
+#: prior (4 C^2) down to ~1e-3 C^2. Measured on the 4dDRCM at theta (1e-3, 0.05):
+#: statsmodels 2.1e-10 from a 40-digit RTS; the largest difference seen in the tests 1.3e-9.
+RTOL_SMOOTHER = 1e-8
+
+#: Absolute agreement of the UD smoother (float64) with the 50-digit RTS smoother on the
+#: ill-conditioned measurement (H rows [1, 1, 1] and [1, 1, 1 + delta], R = delta^2 I,
+#: delta^2 below the rounding unit): the same bound as the UD filter's own posterior in
+#: tests/test_illconditioned.py (1e-6, measured there <= 2.1e-8; the smoother
+#: <= 8.6e-10 at delta = 1e-8).
+ATOL_SMOOTHER_ILLCONDITIONED = 1e-6
