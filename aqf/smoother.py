@@ -47,6 +47,7 @@ import math
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from .backend import uses_reference
 from .lqg import LqgSystem
 from .mwgs import mwgs
 from .ud import ud_factor
@@ -302,7 +303,9 @@ def _smoother_fast(system: LqgSystem, run: UDFilterRun, z: np.ndarray) -> Smooth
     return SmootherRun(x_s, U_s, d_s, J_all)
 
 
-def ud_rts_smoother(system: LqgSystem, run: UDFilterRun, z: np.ndarray, *, compiled: bool = True) -> SmootherRun:
+def ud_rts_smoother(
+    system: LqgSystem, run: UDFilterRun, z: np.ndarray, *, compiled: bool | None = None
+) -> SmootherRun:
     """The RTS smoother in UD factors on a UD filter pass (module docstring).
 
     Parameters
@@ -313,10 +316,10 @@ def ud_rts_smoother(system: LqgSystem, run: UDFilterRun, z: np.ndarray, *, compi
         Its pass over ``z`` (sensitivities not needed).
     z : (N, m) array
         The measurements, NaN where missing.
-    compiled : bool
+    compiled : bool, optional
         Use the numba kernel (every sample fully measured or fully missing, always so for
         one output); False, or a partially missing multi-output sample, runs the numpy
-        reference below (the same arithmetic).
+        reference below (the same arithmetic). Default: as :mod:`aqf.backend` says.
 
     Returns
     -------
@@ -324,6 +327,8 @@ def ud_rts_smoother(system: LqgSystem, run: UDFilterRun, z: np.ndarray, *, compi
     """
     z = np.asarray(z, dtype=float).reshape(run.b.shape)
     obs = np.isfinite(z)
+    if compiled is None:
+        compiled = not uses_reference()
     if compiled and np.all(obs.all(axis=1) | ~obs.any(axis=1)):
         return _smoother_fast(system, run, z)
     N, n = z.shape[0], system.n
