@@ -30,7 +30,7 @@ from .identify import FitResult, identify
 from .options import FitOptions, check_fit_options
 from .kalman import kalman_predictor
 from .lqg import LqgSystem, ParametrisedModel, Rhythm, StateReadout
-from .models import Drcm4
+from .models import Drcm, Drcm4
 from .simulate import simulate
 from .udfilter import ud_filter
 from .warmup import warmup
@@ -45,6 +45,7 @@ __all__ = [
     "ParameterDomainError",
     "SeriesTooShortError",
     "UnobservableError",
+    "Drcm",
     "Drcm4",
     "LqgSystem",
     "ParametrisedModel",

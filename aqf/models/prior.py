@@ -22,27 +22,37 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosinor_fit", "auto_prior", "moment_theta", "search_candidates"]
+__all__ = ["cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "search_candidates"]
 
 
-def cosinor_fit(z: np.ndarray, tau: float, period: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least-squares cosinor of the measured samples of ``z``.
+def cosinor_design(k: np.ndarray, tau: float, period: float, harmonics: int = 1) -> np.ndarray:
+    """Columns [1, cos(j phi), sin(j phi) for j = 1..harmonics] at samples k, phi = 2 pi tau k / period."""
+    phase = 2.0 * np.pi * tau * np.asarray(k, dtype=float) / period
+    cols = [np.ones(phase.size)]
+    for j in range(1, harmonics + 1):
+        cols += [np.cos(j * phase), np.sin(j * phase)]
+    return np.column_stack(cols)
+
+
+def cosinor_fit(
+    z: np.ndarray, tau: float, period: float, harmonics: int = 1
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Least-squares cosinor of the measured samples of ``z`` (``harmonics`` harmonics).
 
     Returns
     -------
-    coef : (3,) [M, a, b]
-    cov : (3, 3) ordinary least-squares covariance s^2 (X^T X)^-1 (via lstsq, no inverse)
+    coef : (1 + 2 harmonics,) [M, a_1, b_1, a_2, b_2, ...]
+    cov : ordinary least-squares covariance s^2 (X^T X)^-1 (via lstsq, no inverse)
     resid_var : float, residual variance s^2
     """
     k = np.flatnonzero(np.isfinite(z))
-    phase = 2.0 * np.pi * tau * k / period
-    X = np.column_stack([np.ones(k.size), np.cos(phase), np.sin(phase)])
+    X = cosinor_design(k, tau, period, harmonics)
     coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
-    dof = max(k.size - 3, 1)
+    dof = max(k.size - X.shape[1], 1)
     resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
     # (X^T X)^-1 from the R factor of X: solve, never invert explicitly
     r = np.linalg.qr(X, mode="r")
-    rinv = np.linalg.solve(r, np.eye(3))
+    rinv = np.linalg.solve(r, np.eye(X.shape[1]))
     cov = resid_var * (rinv @ rinv.T)
     return coef, cov, resid_var
 
@@ -60,26 +70,38 @@ LIKELIHOOD_INFLATION = 100.0
 
 
 def auto_prior(
-    z: np.ndarray, *, tau: float, period: float, R: float, inflation: float = FILTER_INFLATION
-) -> tuple[np.ndarray, np.ndarray]:
+    z: np.ndarray, *, tau: float, period: float, R: float, inflation: float = FILTER_INFLATION,
+    harmonics: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """x0bar and Pi0 (original coordinates) for the "auto" prior.
 
     Pi0 takes the cosinor's own uncertainty, inflated by ``inflation`` for the serial
     correlation that the OLS covariance ignores, with floors of (0.05 C)^2; Pi0[2, 2] is
-    replaced by sigma^2 (the stationary variance of x3) in the model.
+    replaced by sigma^2 (the stationary variance of x3) in the model. With ``harmonics``
+    K > 1 the state is that of :class:`aqf.models.drcm.Drcm`: [x1, x2, x3, x4] followed by
+    the rotation pairs of harmonics 2..K, each mapped from its (a_j, b_j) as the first.
     """
-    coef, cov, resid_var = cosinor_fit(z, tau, period)
-    M, a, b = coef
-    x0bar = np.array([(a + b) / 2.0, (a - b) / 2.0, 0.0, M])
+    coef, cov, resid_var = cosinor_fit(z, tau, period, harmonics)
     span = np.sum(np.isfinite(z))
-    # The deviation x3 is correlated over ~1/lambda minutes: inflate by a generous factor.
-    var_ab = max(inflation * 0.5 * (cov[1, 1] + cov[2, 2]) / 2.0, 0.05**2)
+
+    def pair(j):  # harmonic j: x1 + x2 = a_j, x1 - x2 = b_j; its variance
+        a, b = coef[2 * j - 1], coef[2 * j]
+        # The deviation x3 is correlated over ~1/lambda minutes: inflate by a generous factor.
+        var = max(inflation * 0.5 * (cov[2 * j - 1, 2 * j - 1] + cov[2 * j, 2 * j]) / 2.0, 0.05**2)
+        return [(a + b) / 2.0, (a - b) / 2.0], [var, var]
+
+    (m1, v1), M = pair(1), coef[0]
     var_m = max(inflation * cov[0, 0], 0.05**2, resid_var / max(span, 1))
-    Pi0 = np.diag([var_ab, var_ab, 1.0, var_m])
-    return x0bar, Pi0
+    means, variances = m1 + [0.0, M], v1 + [1.0, var_m]
+    for j in range(2, harmonics + 1):
+        mj, vj = pair(j)
+        means, variances = means + mj, variances + vj
+    return np.array(means), np.diag(variances)
 
 
-def moment_theta(z: np.ndarray, *, tau: float, period: float, R: float, max_lag: int = 12) -> np.ndarray:
+def moment_theta(
+    z: np.ndarray, *, tau: float, period: float, R: float, max_lag: int = 12, harmonics: int = 1
+) -> np.ndarray:
     """A moment estimate of theta = [lambda, sigma] from the cosinor residuals.
 
     The residual e = z - cosinor is approximately x3 + v, an AR(1) of variance sigma^2
@@ -89,10 +111,9 @@ def moment_theta(z: np.ndarray, *, tau: float, period: float, R: float, max_lag:
     (slope). Only a start for the search: no filter pass, no claim of efficiency.
     """
     k = np.flatnonzero(np.isfinite(z))
-    coef, _, _ = cosinor_fit(z, tau, period)
-    phase = 2.0 * np.pi * tau * k / period
+    coef, _, _ = cosinor_fit(z, tau, period, harmonics)
     e = np.full(z.shape[0], np.nan)
-    e[k] = z[k] - (coef[0] + coef[1] * np.cos(phase) + coef[2] * np.sin(phase))
+    e[k] = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
     e = e - np.nanmean(e)
     var0 = float(np.nanmean(e * e))
     lags, acov = [], []
@@ -120,15 +141,15 @@ def moment_theta(z: np.ndarray, *, tau: float, period: float, R: float, max_lag:
     return np.array([lam, np.sqrt(max(sig2, 1e-12))])
 
 
-def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float) -> np.ndarray:
+def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> np.ndarray:
     """Deterministic starting candidates for :func:`aqf.identify`'s search (rows of theta).
 
     The moment estimate of :func:`moment_theta` and a 4 x 3 log-grid: lambda tau in
     {1.5e-3, 1.5e-2, 1.5e-1, 1.5} (correlation times from 55 h to 3 min at tau = 5 min),
     sigma = s0 x {1/3, 1, 3} with s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
-    theta_m = moment_theta(z, tau=tau, period=period, R=R)
-    coef, _, resid_var = cosinor_fit(z, tau, period)
+    theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics)
+    coef, _, resid_var = cosinor_fit(z, tau, period, harmonics)
     s0 = float(np.sqrt(max(resid_var - R, R)))
     lams = np.array([1.5e-3, 1.5e-2, 1.5e-1, 1.5]) / tau
     sigs = s0 * np.array([1.0 / 3.0, 1.0, 3.0])
