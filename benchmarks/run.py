@@ -161,6 +161,23 @@ def first_call_latency() -> dict:
 
 
 # ---------------------------------------------------------------------------------------
+def harmonics_cost(sim, min_time, repeats) -> list[dict]:
+    """AQF value+gradient per sample and an MLE fit for aqf.Drcm(harmonics=K), K = 1, 2, 3, on
+    30 days (8640 samples) of the 4dDRCM at the truth (the fit cost depends on the size, not
+    on whether the extra harmonics are present)."""
+    N = 288 * 30
+    zN = aqf.simulate(sim, THETA_TRUE, N, seed=SEED + 11)
+    out = []
+    for K in (1, 2, 3):
+        m = aqf.Drcm(harmonics=K)
+        pN = aqf.prepare(m, zN)
+        aqf.aqf_value_and_gradient(pN, THETA_TRUE)  # compile the size once
+        t_vg = best_time(lambda: aqf.aqf_value_and_gradient(pN, THETA_TRUE), min_time=min_time, repeats=repeats)
+        t_fit = best_time(lambda: aqf.identify(m, zN, method="mle"), min_time=min_time, repeats=2)
+        out.append(dict(K=K, n=2 * K + 2, N=N, value_grad_s=t_vg, mle_fit_s=t_fit))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, 200 subject-days, no latency probes")
@@ -280,6 +297,9 @@ def main(argv=None) -> int:
         scale.append((N, t_fitN, fN.n_evaluations, t_vg, peak))
     numbers["scaling"] = [dict(N=a, fit_s=b, evaluations=c, value_grad_s=d, peak_bytes=e) for a, b, c, d, e in scale]
 
+    harmonics = harmonics_cost(sim, min_time, repeats)
+    numbers["harmonics"] = harmonics
+
     latency = {} if quick else first_call_latency()
     numbers["first_call"] = latency
     info = machine()
@@ -317,6 +337,12 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for N, t_fitN, nev, t_vg, peak in scale:
         print(f"| {N} | {N // 288} | {fmt_t(t_fitN)} | {nev} | {fmt_t(t_vg)} | {t_vg / N * 1e6:.2f} us | {peak / 1e6:.2f} MB |")
+    print()
+    print("| aqf.Drcm harmonics K | states n | AQF value+gradient, 30 days | per sample | MLE fit, 30 days (search + scoring) |")
+    print("|---|---|---|---|---|")
+    for row in harmonics:
+        print(f"| {row['K']} | {row['n']} | {fmt_t(row['value_grad_s'])} | {row['value_grad_s'] / row['N'] * 1e6:.2f} us | "
+              f"{fmt_t(row['mle_fit_s'])} |")
     if latency:
         print()
         print("first call in a fresh process (`import aqf; aqf.warmup()`, NUMBA_CACHE_DIR = a new temp dir):")
