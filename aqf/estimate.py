@@ -17,7 +17,8 @@ x1 + x2).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+import math
+from datetime import datetime, timedelta, tzinfo
 
 import numpy as np
 from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to import
@@ -25,6 +26,7 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
+from .days import DayRow, day_rows
 from .smoother import ud_rts_smoother
 from .udfilter import UDFilterRun
 
@@ -69,6 +71,9 @@ class Estimate:
     smoothed_state, smoothed_covariance : the same from the fixed-interval smoother
         (x[t|N], P[t|N], every sample seen; :mod:`aqf.smoother`) with ``smooth=True``,
         else None (``smoothed_circadian`` is None also for a model without a wave).
+    days : one :class:`aqf.days.DayRow` per local calendar day (daily mean +- std, its
+        change from the previous day, amplitude, acrophase clock, n_observed) with
+        ``smooth=True``, ``start`` and ``tau``; else None.
     """
 
     curve: np.ndarray
@@ -92,6 +97,7 @@ class Estimate:
     smoothed_daily_mean_std: np.ndarray | None = None
     smoothed_state: np.ndarray | None = None
     smoothed_covariance: np.ndarray | None = None
+    days: tuple[DayRow, ...] | None = None
 
 
 def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
@@ -119,8 +125,9 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
 
 
 def estimate(
-    model: ParametrisedModel, theta, z, start: datetime | None = None, *, smooth: bool = False
-) -> Estimate:
+    model: ParametrisedModel, theta, z, start: datetime | None = None, *, smooth: bool = False,
+    tau: float | None = None, tz: str | tzinfo | None = None,
+) -> Estimate:  # fmt: skip
     """Filter the series with theta and summarise it (and smooth it with ``smooth``).
 
     Parameters
@@ -133,6 +140,10 @@ def estimate(
     start : time of z[0], to express the acrophase as a clock time.
     smooth : also run the fixed-interval smoother on the same pass (the RTS smoother in UD
         factors, :func:`aqf.smoother.ud_rts_smoother`) and fill the ``smoothed_*`` fields.
+    tau : sampling interval in minutes; with ``smooth`` and ``start`` it places the samples
+        on the calendar for the per-day rows (``days``, :func:`aqf.days.day_rows`).
+    tz : IANA zone (e.g. "Europe/Berlin") of the local days; default the UTC offset of
+        ``start``.
 
     Returns
     -------
@@ -151,7 +162,7 @@ def estimate(
     N = problem.z.shape[0]
     rhythm = problem.model.rhythm(x_f[-1], N - 1)
     amplitude, acrophase, clock = (None, None, None) if rhythm is None else _acrophase(rhythm, start)
-    smoothed = _smoothed_fields(problem, system, run) if smooth else {}
+    smoothed = _smoothed_fields(problem, system, run, start, tau, tz) if smooth else {}
     return Estimate(
         curve=x_f @ system.H[0],
         predicted_curve=run.g[:N] @ system.H[0],
@@ -172,9 +183,14 @@ def estimate(
     )
 
 
-def _smoothed_fields(problem, system, run: UDFilterRun) -> dict:
-    """The ``smoothed_*`` fields of :class:`Estimate` from the UD RTS smoother on the filter pass."""
+def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
+    """The ``smoothed_*`` fields and ``days`` of :class:`Estimate` from the UD RTS smoother on the filter pass."""
     sm = ud_rts_smoother(system, run, problem.z)
+    days = None
+    if start is not None and tau is not None:
+        if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
+            raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
+        days = day_rows(problem.model, sm, problem.z, tau=float(tau), start=start, tz=tz)
     readout = problem.model.readout
     mean, mean_std = _component(readout.daily_mean, sm.state, sm.covariance)
     return {
@@ -184,6 +200,7 @@ def _smoothed_fields(problem, system, run: UDFilterRun) -> dict:
         "smoothed_daily_mean_std": mean_std,
         "smoothed_state": sm.state,
         "smoothed_covariance": sm.covariance,
+        "days": days,
     }
 
 
