@@ -17,6 +17,8 @@ from .errors import (
     SeriesTooShortError,
     UnobservableError,
 )
+from .compare import Candidate, Comparison, compare
+from .days import DayRow
 from .estimate import Estimate, Whiteness, estimate
 from .functional import (
     aqf_residuals,
@@ -56,6 +58,10 @@ __all__ = [
     "check_fit_options",
     "FitOptions",
     "estimate",
+    "compare",
+    "Comparison",
+    "Candidate",
+    "DayRow",
     "Estimate",
     "Whiteness",
     "simulate",
