@@ -294,6 +294,10 @@ class DailyMean(BaseModel):
     value: float | None
     std: float | None
     track: Track
+    smoothed_value: list[float | None] | None = Field(
+        default=None, description="per sample (times of circadian.times): the daily mean given the whole series "
+                                  "(fixed-interval smoother), Cel")
+    smoothed_std: list[float | None] | None = Field(default=None, description="its standard deviation, Cel")
 
 
 class Circadian(BaseModel):
@@ -307,6 +311,8 @@ class Circadian(BaseModel):
     acrophase_minutes: float | None = Field(description="minutes after local midnight")
     times_utc: list[str] = Field(default=[], description="the times of the samples in UTC (times: in the series' "
                                                          "zone, with the offset in force then)")
+    smoothed_curve: list[float | None] | None = Field(
+        default=None, description="per sample: the fitted curve given the whole series (fixed-interval smoother)")
 
 
 class Whiteness(BaseModel):
@@ -365,6 +371,18 @@ class CosinorSummary(BaseModel):
     method: str
 
 
+class DayPublic(BaseModel):
+    date: str = Field(description="local calendar date, YYYY-MM-DD (the series' own UTC offset)")
+    daily_mean: float | None = Field(description="average of the smoothed daily mean over the day, Cel")
+    daily_mean_std: float | None
+    change: float | None = Field(default=None, description="daily_mean minus the previous day's, Cel")
+    change_std: float | None = None
+    amplitude: float | None
+    acrophase_clock: str | None
+    n_observed: int
+    n_samples: int
+
+
 class ResultPublic(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     job_id: str
@@ -394,3 +412,5 @@ class ResultPublic(BaseModel):
     diagnostics: Diagnostics
     cosinor: CosinorSummary | None = Field(
         default=None, description="least-squares cosinor of the same series with HAC intervals, for comparison")
+    days: list[DayPublic] | None = Field(
+        default=None, description="one row per local calendar day when the series spans more than one")

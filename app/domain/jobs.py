@@ -34,7 +34,7 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     options = fit_options(config)
     model = aqf.Drcm4(**arguments)
     fit = aqf.identify(model, z[:n_id], **options)
-    est = aqf.estimate(model, fit.theta, z, start=start)
+    est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval)
     document = result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
                                times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
                                identification_samples=n_id)

@@ -86,6 +86,8 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "value": _num(estimate.daily_mean_final),
             "std": _num(estimate.daily_mean_final_std),
             "track": {"times": times, "values": _nums(estimate.daily_mean), "std": _nums(estimate.daily_mean_std)},
+            "smoothed_value": _opt_nums(estimate.smoothed_daily_mean),
+            "smoothed_std": _opt_nums(estimate.smoothed_daily_mean_std),
         },
         "circadian": {
             "times": times,
@@ -97,6 +99,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "acrophase_clock_utc": clock_utc(acrophase, start) if estimate.acrophase_clock else None,
             "acrophase_minutes": acrophase,
             "times_utc": times_utc if times_utc is not None else [],
+            "smoothed_curve": _opt_nums(estimate.smoothed_curve),
         },
         "diagnostics": {
             "whiteness": {
@@ -108,7 +111,26 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             },
             "standardized_innovations": _nums(estimate.standardized_innovations),
         },
+        "days": _days(estimate.days),
     }
+
+
+def _opt_nums(a: Any) -> list[float | None] | None:
+    return None if a is None else _nums(a)
+
+
+def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
+    """The per-day rows when the series spans more than one local day, else None."""
+    if rows is None or len(rows) < 2:
+        return None
+    return [
+        {
+            "date": r.date.isoformat(), "daily_mean": _num(r.daily_mean), "daily_mean_std": _num(r.daily_mean_std),
+            "change": _num(r.change), "change_std": _num(r.change_std), "amplitude": _num(r.amplitude),
+            "acrophase_clock": r.acrophase_clock, "n_observed": int(r.n_observed), "n_samples": int(r.n_samples),
+        }  # fmt: skip
+        for r in rows
+    ]
 
 
 #: The problem type of each library error a job can fail with (subclasses before their bases).
