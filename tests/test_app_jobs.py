@@ -47,3 +47,29 @@ def test_run_job_equals_aqf(cfg, model_kw, fit_kw):
     assert res["circadian"]["times"][0] == "2024-03-01T00:00:00+02:00"
     assert res["identification_samples"] == 288 and res["n_samples"] == 400
     assert res["diagnostics"]["standardized_innovations"][51] is None
+
+
+def test_run_job_reports_the_smoother_and_the_days():
+    """400 samples from midnight at +02:00 span two local days: 288 + 112 samples."""
+    values: list = simulated(seed=43, n=400)
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({}))
+    json.dumps(res, allow_nan=False)
+    model = aqf.Drcm4()
+    z = np.array(values, dtype=float)
+    fit = aqf.identify(model, z)
+    est = aqf.estimate(model, fit.theta, z, start=START, smooth=True, tau=5.0)
+    np.testing.assert_allclose(res["circadian"]["smoothed_curve"], est.smoothed_curve, rtol=1e-9)
+    np.testing.assert_allclose(res["daily_mean"]["smoothed_value"], est.smoothed_daily_mean, rtol=1e-9)
+    np.testing.assert_allclose(res["daily_mean"]["smoothed_std"], est.smoothed_daily_mean_std, rtol=1e-9)
+    assert [d["date"] for d in res["days"]] == ["2024-03-01", "2024-03-02"]
+    assert [d["n_samples"] for d in res["days"]] == [288, 112]
+    assert res["days"][0]["change"] is None
+    # the 4dDRCM's daily mean is constant: the same for both days, their change 0 +- 0
+    assert abs(res["days"][1]["change"]) < 1e-9 and res["days"][1]["change_std"] < 1e-6
+    assert res["days"][1]["daily_mean"] == pytest.approx(est.days[1].daily_mean, rel=1e-9)
+
+
+def test_a_single_local_day_has_no_day_rows():
+    series = parse_series_json(series_json(simulated(seed=44, n=200), start=START), tolerance=0.1)
+    assert run_job(series, parse_config_json({}))["days"] is None
