@@ -164,6 +164,9 @@ class ModelConfigCreate(_In):
     identification_window: str | None = Field(
         default=None, description='e.g. "first 24 h", "first 288 samples"; whole series when absent'
     )
+    harmonics: int | Literal["auto"] = Field(
+        default=1, description='harmonics of the circadian wave (1 = the 4dDRCM); "auto": fit 1, 2, 3 and the '
+                               'drifting daily mean, choose by BIC (result model_choice)')
 
     model_config = ConfigDict(
         extra="forbid",
@@ -276,12 +279,15 @@ class ThetaPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: float | None = Field(alias="lambda")
     sigma: float | None
+    drift: float | None = Field(default=None, description="the drifting daily mean's std of change per day, Cel "
+                                                          "(only for that model)")
 
 
 class BoolPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: bool = Field(alias="lambda")
     sigma: bool
+    drift: bool | None = None
 
 
 class Track(BaseModel):
@@ -383,6 +389,14 @@ class DayPublic(BaseModel):
     n_samples: int
 
 
+class ModelChoicePublic(BaseModel):
+    harmonics: int
+    drift: bool
+    loglike: float | None
+    bic: float | None
+    whiteness_p: float | None
+
+
 class ResultPublic(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     job_id: str
@@ -414,3 +428,5 @@ class ResultPublic(BaseModel):
         default=None, description="least-squares cosinor of the same series with HAC intervals, for comparison")
     days: list[DayPublic] | None = Field(
         default=None, description="one row per local calendar day when the series spans more than one")
+    model_choice: list[ModelChoicePublic] | None = Field(
+        default=None, description='every candidate of "harmonics": "auto", in the order fitted; the smallest BIC won')

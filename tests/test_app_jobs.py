@@ -73,3 +73,35 @@ def test_run_job_reports_the_smoother_and_the_days():
 def test_a_single_local_day_has_no_day_rows():
     series = parse_series_json(series_json(simulated(seed=44, n=200), start=START), tolerance=0.1)
     assert run_job(series, parse_config_json({}))["days"] is None
+
+
+def test_run_job_with_two_harmonics_equals_aqf():
+    values: list = simulated(seed=45, n=600)
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({"harmonics": 2}))
+    model = aqf.Drcm(harmonics=2)
+    fit = aqf.identify(model, np.array(values))
+    np.testing.assert_allclose([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta, rtol=1e-9)
+    assert res["model"]["harmonics"] == 2 and res["model"]["name"] == "drcm" and res["model_choice"] is None
+
+
+def test_run_job_with_automatic_harmonics_reports_every_candidate():
+    values: list = simulated(seed=46, n=600)
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({"harmonics": "auto", "method": "mle"}))
+    json.dumps(res, allow_nan=False)
+    choice = res["model_choice"]
+    assert [(c["harmonics"], c["drift"]) for c in choice] == [(1, False), (2, False), (3, False), (1, True)]
+    best = min(choice, key=lambda c: c["bic"])
+    assert (res["model"]["harmonics"], res["model"]["drift"]) == (best["harmonics"], best["drift"])
+    assert all(0.0 <= c["whiteness_p"] <= 1.0 for c in choice)
+
+
+@pytest.mark.parametrize("bad", [0, 13])
+def test_harmonics_out_of_range_is_a_422_naming_the_field(bad):
+    from app.problems import ProblemError
+
+    with pytest.raises(ProblemError) as err:
+        parse_config_json({"harmonics": bad})
+    assert err.value.status == 422
+    assert [e["field"] for e in err.value.errors] == ["harmonics"]

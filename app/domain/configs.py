@@ -115,9 +115,29 @@ def model_arguments(config: dict[str, Any], *, interval: float) -> dict[str, Any
     return kw
 
 
-def build_model(config: dict[str, Any], *, interval: float) -> aqf.Drcm4:
-    """The model of a normalized config on a series sampled every ``interval`` minutes (raises AqfError)."""
-    return aqf.Drcm4(**model_arguments(config, interval=interval))
+#: The candidates of ``"harmonics": "auto"``: these numbers of harmonics, and one harmonic with
+#: the drifting daily mean.
+AUTO_HARMONICS = (1, 2, 3)
+
+
+def build_model(config: dict[str, Any], *, interval: float, harmonics: int | None = None,
+                drift: bool = False) -> aqf.Drcm:
+    """The model of a normalized config on a series sampled every ``interval`` minutes (raises AqfError).
+
+    ``harmonics`` defaults to the config's (1 for ``"auto"``, whose candidates are
+    :func:`candidate_models`).
+    """
+    if harmonics is None:
+        harmonics = config.get("harmonics", 1)
+        harmonics = 1 if harmonics == "auto" else harmonics
+    return aqf.Drcm(harmonics=harmonics, drift=drift, **model_arguments(config, interval=interval))
+
+
+def candidate_models(config: dict[str, Any], *, interval: float) -> list[aqf.Drcm]:
+    """The models that ``"harmonics": "auto"`` compares."""
+    return [build_model(config, interval=interval, harmonics=K) for K in AUTO_HARMONICS] + [
+        build_model(config, interval=interval, harmonics=1, drift=True)
+    ]
 
 
 def fit_options(config: dict[str, Any]) -> dict[str, Any]:
@@ -178,10 +198,11 @@ def check_with_aqf(config: dict[str, Any], *, interval: float | None, prefix: st
     """Build the model and check the fit options; any library error becomes the request's 422.
 
     Without ``interval`` (a stored config, tau from the series to come) a placeholder tau of
-    period / 4, a quarter turn of the rotation, stands in; the pair is checked at submission.
+    period / 49 stands in (2 pi k / 49 per sample: no harmonic k <= 12 degenerate or aliased);
+    the pair is checked at submission.
     """
     if interval is None:
-        interval = float(config.get("tau") or config["period"] / 4.0)
+        interval = float(config.get("tau") or config["period"] / 49.0)
     try:
         model = build_model(config, interval=interval)
     except aqf.AqfError as e:

@@ -14,7 +14,7 @@ import numpy as np
 import aqf
 from aqf.cosinor import cosinor
 
-from .configs import fit_options, model_arguments, window_samples
+from .configs import build_model, candidate_models, fit_options, model_arguments, window_samples
 from .ingest import series_times
 from .results import result_document
 
@@ -32,11 +32,18 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     n_id = window_samples(config, interval=interval, n_total=len(z))
     arguments = model_arguments(config, interval=interval)
     options = fit_options(config)
-    model = aqf.Drcm4(**arguments)
+    choice = None
+    if config.get("harmonics", 1) == "auto":
+        choice = aqf.compare(candidate_models(config, interval=interval), z[:n_id], method="mle")
+        model = choice.chosen.model
+    else:
+        model = build_model(config, interval=interval)
+    if len(model.param_names) != len(options["theta0"]):  # the drifting mean: its own start and bounds
+        options = {**options, "theta0": None, "bounds": None}
     fit = aqf.identify(model, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval)
-    document = result_document(fit=fit, estimate=est, model_arguments=arguments, fit_options=options, config=config,
-                               times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
-                               identification_samples=n_id)
+    document = result_document(fit=fit, estimate=est, model=model, model_arguments=arguments, fit_options=options,
+                               config=config, times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
+                               identification_samples=n_id, choice=choice)
     document["cosinor"] = cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()
     return document

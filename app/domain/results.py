@@ -26,8 +26,8 @@ def _nums(a: Any) -> list[float | None]:
     return [_num(v) for v in a]
 
 
-def _pair(values: Any) -> dict[str, float | None]:
-    return {"lambda": _num(values[0]), "sigma": _num(values[1])}
+def _pair(values: Any, names: tuple[str, ...], convert=_num) -> dict[str, Any]:
+    return {name: convert(v) for name, v in zip(names, values)}
 
 
 def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
@@ -40,26 +40,28 @@ def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
     return f"{int(minutes // 60):02d}:{int(minutes % 60):02d}"
 
 
-def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_arguments: dict[str, Any],
+def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, model_arguments: dict[str, Any],
                     fit_options: dict[str, Any], config: dict[str, Any], times: list[str],
                     identification_samples: int, start: datetime, zone: str | None = None,
-                    times_utc: list[str] | None = None) -> dict[str, Any]:
+                    times_utc: list[str] | None = None, choice: aqf.Comparison | None = None) -> dict[str, Any]:
     """What ``GET /v1/jobs/{id}/result`` shows (``ResultPublic`` without the ids).
 
     ``times`` are the RFC 3339 times of the samples in the series' zone ``zone`` (the offset in
     force at each), ``times_utc`` the same in UTC, ``start`` the aware time of the first;
-    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm4` and
-    :func:`aqf.identify` were given. The acrophase is a clock time in the series' zone
+    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm` and
+    :func:`aqf.identify` were given (``theta0`` None: the model's default); ``choice`` is the
+    comparison of ``"harmonics": "auto"``. The acrophase is a clock time in the series' zone
     (``acrophase_clock``, counted in the offset of the start) and in UTC.
     """
     w = estimate.whiteness
-    theta0 = fit_options["theta0"]
+    names = model.param_names
+    theta0 = fit_options["theta0"] if fit_options["theta0"] is not None else model.default_theta0()
     acrophase = _num(estimate.acrophase_minutes)
     return {
         "unit": "Cel",
         "zone": zone,
-        "theta": _pair(fit.theta),
-        "std_errors": _pair(fit.std_errors),
+        "theta": _pair(fit.theta, names),
+        "std_errors": _pair(fit.std_errors, names),
         "method": str(fit.method),
         "optimizer": str(fit.optimizer),
         "objective": _num(fit.objective),
@@ -68,17 +70,19 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
         "evaluations": int(fit.n_evaluations),
         "converged": bool(fit.converged),
         "message": str(fit.message),
-        "on_bound": {"lambda": bool(fit.on_bound[0]), "sigma": bool(fit.on_bound[1])},
+        "on_bound": _pair(fit.on_bound, names, bool),
         "scale_calibrated": bool(fit.scale_calibrated),
         "identification_samples": int(identification_samples),
         "n_samples": len(times),
         "model": {
-            "name": "drcm4",
+            "name": "drcm4" if model.harmonics == 1 and not model.drift else "drcm",
+            "harmonics": int(model.harmonics),
+            "drift": bool(model.drift),
             "tau": model_arguments["tau"],
             "period": model_arguments["period"],
             "R": model_arguments["R"],
             "prior": model_arguments["prior"],
-            "theta0": {"lambda": theta0[0], "sigma": theta0[1]},
+            "theta0": _pair(theta0, names, float),
             "bounds": config.get("bounds"),
             "identification_window": config.get("identification_window"),
         },
@@ -112,6 +116,11 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "standardized_innovations": _nums(estimate.standardized_innovations),
         },
         "days": _days(estimate.days),
+        "model_choice": None if choice is None else [
+            {"harmonics": int(c.model.harmonics), "drift": bool(c.model.drift), "loglike": _num(c.loglike),
+             "bic": _num(c.bic), "whiteness_p": _num(c.whiteness_p)}
+            for c in choice.candidates
+        ],
     }
 
 
