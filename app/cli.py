@@ -68,7 +68,7 @@ def _fit(args: argparse.Namespace) -> int:
     from .domain.configs import parse_config_json
     from .domain.ingest import Rejected, Upload, read_series, require_usable
     from .domain.jobs import run_job
-    from .domain.results import failure_document
+    from .domain.results import day_table, failure_document
     from .domain.specs import pair_with_config
     from .problems import ProblemError, invalid, pydantic_errors
     from .settings import get_settings
@@ -115,6 +115,8 @@ def _fit(args: argparse.Namespace) -> int:
         json.dump(out[0] if len(out) == 1 and not failed else out, sys.stdout,
                   indent=None if args.compact else 2, allow_nan=False)
         sys.stdout.write("\n")
+    for result in out:  # the per-day rows for a reader, beside the JSON for a program
+        sys.stderr.write(day_table(result, result.get("subject_id")))
     if not out:
         return EXIT_NONE_FITTED
     return EXIT_SOME_FAILED if failed else EXIT_ALL_FITTED

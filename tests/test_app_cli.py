@@ -110,3 +110,22 @@ def test_fit_refuses_a_latin1_file_naming_the_encoding(tmp_path):
     p = _fit(tmp_path, "latin1.csv", "time,temperature\n2024-03-01T00:00:00Z,36.5 °C\n".encode("latin-1"),
              "--unit", "Cel")
     assert p.returncode == 2 and "not UTF-8" in json.loads(p.stderr)["detail"]
+
+
+def test_fit_prints_the_day_rows_as_a_table(tmp_path):
+    """Two days of samples: the JSON on stdout, a table of the two local days on stderr."""
+    values = simulated(seed=22, n=576)
+    csv_path = tmp_path / "s.csv"
+    csv_path.write_text(csv_text({"A": values}, unit_column="Cel"))
+    p = subprocess.run([sys.executable, "-m", "app.cli", "fit", str(csv_path)],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    lines = p.stderr.strip().splitlines()
+    assert lines[0] == "per-day answers of A (Cel)" and lines[1].split()[:3] == ["date", "mean", "std"]
+    rows = lines[2:]
+    assert len(rows) == len(out["days"]) == 2
+    for line, day in zip(rows, out["days"]):
+        cells = line.split()
+        assert cells[0] == day["date"] and float(cells[1]) == round(day["daily_mean"], 3)
+        assert cells[-1] == f"{day['n_observed']}/{day['n_samples']}"

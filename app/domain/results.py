@@ -142,6 +142,27 @@ def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
     ]
 
 
+def day_table(result: dict[str, Any], subject: str | None = None) -> str:
+    """The ``days`` of a result document as a plain-text table ("" without day rows)."""
+    rows = result.get("days")
+    if not rows:
+        return ""
+
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    head = f"per-day answers{'' if subject is None else ' of ' + str(subject)} (Cel)"
+    lines = [head, f"{'date':<10}  {'mean':>7}  {'std':>6}  {'change':>7}  {'std':>6}  {'amplitude':>9}  "
+                   f"{'acrophase':>9}  {'observed':>8}"]  # fmt: skip
+    for r in rows:
+        lines.append(
+            f"{r['date']:<10}  {f(r['daily_mean'], '7.3f')}  {f(r['daily_mean_std'], '6.3f')}  "
+            f"{f(r['change'], '+7.3f')}  {f(r['change_std'], '6.3f')}  {f(r['amplitude'], '9.3f')}  "
+            f"{r['acrophase_clock'] or '-':>9}  {r['n_observed']:>4}/{r['n_samples']:<3}"
+        )
+    return "\n".join(lines) + "\n"
+
+
 #: The problem type of each library error a job can fail with (subclasses before their bases).
 _FAILURE_TYPES: tuple[tuple[type[aqf.AqfError], str], ...] = (
     (aqf.SeriesTooShortError, TYPE_BASE + "series-too-short"),
