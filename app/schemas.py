@@ -300,10 +300,11 @@ class DailyMean(BaseModel):
     value: float | None
     std: float | None
     track: Track
-    smoothed_value: list[float | None] | None = Field(
-        default=None, description="per sample (times of circadian.times): the daily mean given the whole series "
-                                  "(fixed-interval smoother), Cel")
-    smoothed_std: list[float | None] | None = Field(default=None, description="its standard deviation, Cel")
+    smoothed_value: float | None = Field(
+        default=None, description="the daily mean over the whole series given all of it (fixed-interval smoother), Cel")
+    smoothed_std: float | None = Field(default=None, description="its standard deviation, Cel")
+    smoothed_track: Track | None = Field(
+        default=None, description="per sample: the smoothed daily mean and its std (varies with a drifting mean)")
 
 
 class Circadian(BaseModel):

@@ -27,7 +27,7 @@ from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
 from .days import DayRow, day_rows
-from .smoother import ud_rts_smoother
+from .smoother import linear_functional_variance, ud_rts_smoother
 from .udfilter import UDFilterRun
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
@@ -71,6 +71,9 @@ class Estimate:
     smoothed_state, smoothed_covariance : the same from the fixed-interval smoother
         (x[t|N], P[t|N], every sample seen; :mod:`aqf.smoother`) with ``smooth=True``,
         else None (``smoothed_circadian`` is None also for a model without a wave).
+    smoothed_daily_mean_overall, smoothed_daily_mean_overall_std : the average of the
+        smoothed daily mean over the whole series and its std (lag covariances included);
+        for a constant daily mean, x4[t|N] itself.
     days : one :class:`aqf.days.DayRow` per local calendar day (daily mean +- std, its
         change from the previous day, amplitude, acrophase clock, n_observed) with
         ``smooth=True``, ``start`` and ``tau``; else None.
@@ -95,6 +98,8 @@ class Estimate:
     smoothed_circadian: np.ndarray | None = None
     smoothed_daily_mean: np.ndarray | None = None
     smoothed_daily_mean_std: np.ndarray | None = None
+    smoothed_daily_mean_overall: float | None = None
+    smoothed_daily_mean_overall_std: float | None = None
     smoothed_state: np.ndarray | None = None
     smoothed_covariance: np.ndarray | None = None
     days: tuple[DayRow, ...] | None = None
@@ -186,18 +191,22 @@ def estimate(
 def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
     """The ``smoothed_*`` fields and ``days`` of :class:`Estimate` from the UD RTS smoother on the filter pass."""
     sm = ud_rts_smoother(system, run, problem.z)
+    readout = problem.model.readout
     days = None
     if start is not None and tau is not None:
         if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
             raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
         days = day_rows(problem.model, sm, problem.z, tau=float(tau), start=start, tz=tz)
-    readout = problem.model.readout
+    N = problem.z.shape[0]
+    overall_std = math.sqrt(linear_functional_variance(sm, np.full(N, 1.0 / N), readout.daily_mean))
     mean, mean_std = _component(readout.daily_mean, sm.state, sm.covariance)
     return {
         "smoothed_curve": sm.state @ system.H[0],
         "smoothed_circadian": None if readout.circadian is None else sm.state @ readout.circadian,
         "smoothed_daily_mean": mean,
         "smoothed_daily_mean_std": mean_std,
+        "smoothed_daily_mean_overall": float(np.mean(mean)),
+        "smoothed_daily_mean_overall_std": overall_std,
         "smoothed_state": sm.state,
         "smoothed_covariance": sm.covariance,
         "days": days,

@@ -60,8 +60,12 @@ def test_run_job_reports_the_smoother_and_the_days():
     fit = aqf.identify(model, z)
     est = aqf.estimate(model, fit.theta, z, start=START, smooth=True, tau=5.0)
     np.testing.assert_allclose(res["circadian"]["smoothed_curve"], est.smoothed_curve, rtol=1e-9)
-    np.testing.assert_allclose(res["daily_mean"]["smoothed_value"], est.smoothed_daily_mean, rtol=1e-9)
-    np.testing.assert_allclose(res["daily_mean"]["smoothed_std"], est.smoothed_daily_mean_std, rtol=1e-9)
+    track = res["daily_mean"]["smoothed_track"]
+    np.testing.assert_allclose(track["values"], est.smoothed_daily_mean, rtol=1e-9)
+    np.testing.assert_allclose(track["std"], est.smoothed_daily_mean_std, rtol=1e-9)
+    # a constant daily mean: the series' smoothed mean is every sample's, with the same std
+    assert res["daily_mean"]["smoothed_value"] == pytest.approx(est.smoothed_daily_mean[0], rel=1e-12)
+    assert res["daily_mean"]["smoothed_std"] == pytest.approx(est.smoothed_daily_mean_std[0], rel=1e-6)
     assert [d["date"] for d in res["days"]] == ["2024-03-01", "2024-03-02"]
     assert [d["n_samples"] for d in res["days"]] == [288, 112]
     assert res["days"][0]["change"] is None

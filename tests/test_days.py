@@ -91,6 +91,9 @@ def test_day_means_and_their_std_against_the_joint_covariance():
             assert r.change == pytest.approx(r.daily_mean - days[i - 1].daily_mean)
             assert rel_err(r.change_std, math.sqrt(b @ C @ b)) < RTOL_SMOOTHER
     assert days[0].change is None
+    whole = np.full(N, 1.0 / N)
+    assert est.smoothed_daily_mean_overall == pytest.approx(float(whole @ est.smoothed_daily_mean), rel=1e-14)
+    assert rel_err(est.smoothed_daily_mean_overall_std, math.sqrt(whole @ C @ whole)) < RTOL_SMOOTHER
 
 
 def test_no_days_without_a_calendar():

@@ -90,8 +90,11 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
             "value": _num(estimate.daily_mean_final),
             "std": _num(estimate.daily_mean_final_std),
             "track": {"times": times, "values": _nums(estimate.daily_mean), "std": _nums(estimate.daily_mean_std)},
-            "smoothed_value": _opt_nums(estimate.smoothed_daily_mean),
-            "smoothed_std": _opt_nums(estimate.smoothed_daily_mean_std),
+            "smoothed_value": _num(estimate.smoothed_daily_mean_overall),
+            "smoothed_std": _num(estimate.smoothed_daily_mean_overall_std),
+            "smoothed_track": None if estimate.smoothed_daily_mean is None else {
+                "times": times, "values": _nums(estimate.smoothed_daily_mean),
+                "std": _nums(estimate.smoothed_daily_mean_std)},
         },
         "circadian": {
             "times": times,
