@@ -64,8 +64,15 @@ def _mask(pixels: np.ndarray, colour: str, distance: float = COLOUR_DISTANCE) ->
 
 
 def _table_header_rows(pixels: np.ndarray) -> np.ndarray:
-    """Rows where most of the page width is the table header's grey (#f6f6f6, a fill: exact)."""
-    return np.flatnonzero(_mask(pixels, "#f6f6f6", 0.01).mean(axis=1) > 0.6)
+    """Rows where most of the page width is the table header's grey (#f6f6f6, a fill: exact),
+    in runs of at least 5 rows (a header cell is taller; a 1-pixel grid line of the plot in
+    a similar grey is not a header)."""
+    rows = np.flatnonzero(_mask(pixels, "#f6f6f6", 0.01).mean(axis=1) > 0.6)
+    if rows.size == 0:
+        return rows
+    runs = np.split(rows, np.flatnonzero(np.diff(rows) > 1) + 1)
+    kept = [r for r in runs if r.size >= 5]
+    return np.concatenate(kept) if kept else rows[:0]
 
 
 @pytest.fixture(scope="module")
