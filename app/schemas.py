@@ -164,6 +164,9 @@ class ModelConfigCreate(_In):
     identification_window: str | None = Field(
         default=None, description='e.g. "first 24 h", "first 288 samples"; whole series when absent'
     )
+    harmonics: int | Literal["auto"] = Field(
+        default=1, description='harmonics of the circadian wave (1 = the 4dDRCM); "auto": fit 1, 2, 3 and the '
+                               'drifting daily mean, choose by BIC (result model_choice)')
 
     model_config = ConfigDict(
         extra="forbid",
@@ -276,12 +279,15 @@ class ThetaPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: float | None = Field(alias="lambda")
     sigma: float | None
+    drift: float | None = Field(default=None, description="the drifting daily mean's std of change per day, Cel "
+                                                          "(only for that model)")
 
 
 class BoolPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: bool = Field(alias="lambda")
     sigma: bool
+    drift: bool | None = None
 
 
 class Track(BaseModel):
@@ -294,6 +300,11 @@ class DailyMean(BaseModel):
     value: float | None
     std: float | None
     track: Track
+    smoothed_value: float | None = Field(
+        default=None, description="the daily mean over the whole series given all of it (fixed-interval smoother), Cel")
+    smoothed_std: float | None = Field(default=None, description="its standard deviation, Cel")
+    smoothed_track: Track | None = Field(
+        default=None, description="per sample: the smoothed daily mean and its std (varies with a drifting mean)")
 
 
 class Circadian(BaseModel):
@@ -307,6 +318,8 @@ class Circadian(BaseModel):
     acrophase_minutes: float | None = Field(description="minutes after local midnight")
     times_utc: list[str] = Field(default=[], description="the times of the samples in UTC (times: in the series' "
                                                          "zone, with the offset in force then)")
+    smoothed_curve: list[float | None] | None = Field(
+        default=None, description="per sample: the fitted curve given the whole series (fixed-interval smoother)")
 
 
 class Whiteness(BaseModel):
@@ -365,6 +378,26 @@ class CosinorSummary(BaseModel):
     method: str
 
 
+class DayPublic(BaseModel):
+    date: str = Field(description="local calendar date, YYYY-MM-DD (the series' own UTC offset)")
+    daily_mean: float | None = Field(description="average of the smoothed daily mean over the day, Cel")
+    daily_mean_std: float | None
+    change: float | None = Field(default=None, description="daily_mean minus the previous day's, Cel")
+    change_std: float | None = None
+    amplitude: float | None
+    acrophase_clock: str | None
+    n_observed: int
+    n_samples: int
+
+
+class ModelChoicePublic(BaseModel):
+    harmonics: int
+    drift: bool
+    loglike: float | None
+    bic: float | None
+    whiteness_p: float | None
+
+
 class ResultPublic(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     job_id: str
@@ -394,3 +427,7 @@ class ResultPublic(BaseModel):
     diagnostics: Diagnostics
     cosinor: CosinorSummary | None = Field(
         default=None, description="least-squares cosinor of the same series with HAC intervals, for comparison")
+    days: list[DayPublic] | None = Field(
+        default=None, description="one row per local calendar day when the series spans more than one")
+    model_choice: list[ModelChoicePublic] | None = Field(
+        default=None, description='every candidate of "harmonics": "auto", in the order fitted; the smallest BIC won')

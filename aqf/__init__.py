@@ -17,6 +17,8 @@ from .errors import (
     SeriesTooShortError,
     UnobservableError,
 )
+from .compare import Candidate, Comparison, compare
+from .days import DayRow
 from .estimate import Estimate, Whiteness, estimate
 from .functional import (
     aqf_residuals,
@@ -30,7 +32,7 @@ from .identify import FitResult, identify
 from .options import FitOptions, check_fit_options
 from .kalman import kalman_predictor
 from .lqg import LqgSystem, ParametrisedModel, Rhythm, StateReadout
-from .models import Drcm4
+from .models import Drcm, Drcm4
 from .simulate import simulate
 from .udfilter import ud_filter
 from .warmup import warmup
@@ -45,6 +47,7 @@ __all__ = [
     "ParameterDomainError",
     "SeriesTooShortError",
     "UnobservableError",
+    "Drcm",
     "Drcm4",
     "LqgSystem",
     "ParametrisedModel",
@@ -55,6 +58,10 @@ __all__ = [
     "check_fit_options",
     "FitOptions",
     "estimate",
+    "compare",
+    "Comparison",
+    "Candidate",
+    "DayRow",
     "Estimate",
     "Whiteness",
     "simulate",

@@ -17,7 +17,8 @@ x1 + x2).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+import math
+from datetime import datetime, timedelta, tzinfo
 
 import numpy as np
 from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to import
@@ -25,6 +26,8 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
+from .days import DayRow, day_rows
+from .smoother import linear_functional_variance, ud_rts_smoother
 from .udfilter import UDFilterRun
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
@@ -64,6 +67,16 @@ class Estimate:
     standardized_innovations : (N,) r[t] / sqrt(B[t]); NaN where z[t] is missing.
     whiteness : Ljung-Box test of the standardized innovations.
     state : (N, n) x[t|t]; covariance : (N, n, n) P[t|t].
+    smoothed_curve, smoothed_circadian, smoothed_daily_mean, smoothed_daily_mean_std,
+    smoothed_state, smoothed_covariance : the same from the fixed-interval smoother
+        (x[t|N], P[t|N], every sample seen; :mod:`aqf.smoother`) with ``smooth=True``,
+        else None (``smoothed_circadian`` is None also for a model without a wave).
+    smoothed_daily_mean_overall, smoothed_daily_mean_overall_std : the average of the
+        smoothed daily mean over the whole series and its std (lag covariances included);
+        for a constant daily mean, x4[t|N] itself.
+    days : one :class:`aqf.days.DayRow` per local calendar day (daily mean +- std, its
+        change from the previous day, amplitude, acrophase clock, n_observed) with
+        ``smooth=True``, ``start`` and ``tau``; else None.
     """
 
     curve: np.ndarray
@@ -81,6 +94,15 @@ class Estimate:
     whiteness: Whiteness
     state: np.ndarray
     covariance: np.ndarray
+    smoothed_curve: np.ndarray | None = None
+    smoothed_circadian: np.ndarray | None = None
+    smoothed_daily_mean: np.ndarray | None = None
+    smoothed_daily_mean_std: np.ndarray | None = None
+    smoothed_daily_mean_overall: float | None = None
+    smoothed_daily_mean_overall_std: float | None = None
+    smoothed_state: np.ndarray | None = None
+    smoothed_covariance: np.ndarray | None = None
+    days: tuple[DayRow, ...] | None = None
 
 
 def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
@@ -107,8 +129,11 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
     return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, float(np.var(x, ddof=1)))
 
 
-def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) -> Estimate:
-    """Filter the series with theta and summarise it.
+def estimate(
+    model: ParametrisedModel, theta, z, start: datetime | None = None, *, smooth: bool = False,
+    tau: float | None = None, tz: str | tzinfo | None = None,
+) -> Estimate:  # fmt: skip
+    """Filter the series with theta and summarise it (and smooth it with ``smooth``).
 
     Parameters
     ----------
@@ -118,6 +143,12 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
     theta : (p,) parameters, e.g. [lambda, sigma].
     z : (N,) measurements, NaN for missing samples.
     start : time of z[0], to express the acrophase as a clock time.
+    smooth : also run the fixed-interval smoother on the same pass (the RTS smoother in UD
+        factors, :func:`aqf.smoother.ud_rts_smoother`) and fill the ``smoothed_*`` fields.
+    tau : sampling interval in minutes; with ``smooth`` and ``start`` it places the samples
+        on the calendar for the per-day rows (``days``, :func:`aqf.days.day_rows`).
+    tz : IANA zone (e.g. "Europe/Berlin") of the local days; default the UTC offset of
+        ``start``.
 
     Returns
     -------
@@ -136,6 +167,7 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
     N = problem.z.shape[0]
     rhythm = problem.model.rhythm(x_f[-1], N - 1)
     amplitude, acrophase, clock = (None, None, None) if rhythm is None else _acrophase(rhythm, start)
+    smoothed = _smoothed_fields(problem, system, run, start, tau, tz) if smooth else {}
     return Estimate(
         curve=x_f @ system.H[0],
         predicted_curve=run.g[:N] @ system.H[0],
@@ -152,7 +184,33 @@ def estimate(model: ParametrisedModel, theta, z, start: datetime | None = None) 
         whiteness=ljung_box(std_innov),
         state=x_f,
         covariance=P_f,
+        **smoothed,
     )
+
+
+def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
+    """The ``smoothed_*`` fields and ``days`` of :class:`Estimate` from the UD RTS smoother on the filter pass."""
+    sm = ud_rts_smoother(system, run, problem.z)
+    readout = problem.model.readout
+    days = None
+    if start is not None and tau is not None:
+        if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
+            raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
+        days = day_rows(problem.model, sm, problem.z, tau=float(tau), start=start, tz=tz)
+    N = problem.z.shape[0]
+    overall_std = math.sqrt(linear_functional_variance(sm, np.full(N, 1.0 / N), readout.daily_mean))
+    mean, mean_std = _component(readout.daily_mean, sm.state, sm.covariance)
+    return {
+        "smoothed_curve": sm.state @ system.H[0],
+        "smoothed_circadian": None if readout.circadian is None else sm.state @ readout.circadian,
+        "smoothed_daily_mean": mean,
+        "smoothed_daily_mean_std": mean_std,
+        "smoothed_daily_mean_overall": float(np.mean(mean)),
+        "smoothed_daily_mean_overall_std": overall_std,
+        "smoothed_state": sm.state,
+        "smoothed_covariance": sm.covariance,
+        "days": days,
+    }
 
 
 def _filtered(z: np.ndarray, h: np.ndarray, run: UDFilterRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

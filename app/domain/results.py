@@ -26,8 +26,8 @@ def _nums(a: Any) -> list[float | None]:
     return [_num(v) for v in a]
 
 
-def _pair(values: Any) -> dict[str, float | None]:
-    return {"lambda": _num(values[0]), "sigma": _num(values[1])}
+def _pair(values: Any, names: tuple[str, ...], convert=_num) -> dict[str, Any]:
+    return {name: convert(v) for name, v in zip(names, values)}
 
 
 def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
@@ -40,26 +40,28 @@ def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
     return f"{int(minutes // 60):02d}:{int(minutes % 60):02d}"
 
 
-def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_arguments: dict[str, Any],
+def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, model_arguments: dict[str, Any],
                     fit_options: dict[str, Any], config: dict[str, Any], times: list[str],
                     identification_samples: int, start: datetime, zone: str | None = None,
-                    times_utc: list[str] | None = None) -> dict[str, Any]:
+                    times_utc: list[str] | None = None, choice: aqf.Comparison | None = None) -> dict[str, Any]:
     """What ``GET /v1/jobs/{id}/result`` shows (``ResultPublic`` without the ids).
 
     ``times`` are the RFC 3339 times of the samples in the series' zone ``zone`` (the offset in
     force at each), ``times_utc`` the same in UTC, ``start`` the aware time of the first;
-    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm4` and
-    :func:`aqf.identify` were given. The acrophase is a clock time in the series' zone
+    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm` and
+    :func:`aqf.identify` were given (``theta0`` None: the model's default); ``choice`` is the
+    comparison of ``"harmonics": "auto"``. The acrophase is a clock time in the series' zone
     (``acrophase_clock``, counted in the offset of the start) and in UTC.
     """
     w = estimate.whiteness
-    theta0 = fit_options["theta0"]
+    names = model.param_names
+    theta0 = fit_options["theta0"] if fit_options["theta0"] is not None else model.default_theta0()
     acrophase = _num(estimate.acrophase_minutes)
     return {
         "unit": "Cel",
         "zone": zone,
-        "theta": _pair(fit.theta),
-        "std_errors": _pair(fit.std_errors),
+        "theta": _pair(fit.theta, names),
+        "std_errors": _pair(fit.std_errors, names),
         "method": str(fit.method),
         "optimizer": str(fit.optimizer),
         "objective": _num(fit.objective),
@@ -68,17 +70,19 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
         "evaluations": int(fit.n_evaluations),
         "converged": bool(fit.converged),
         "message": str(fit.message),
-        "on_bound": {"lambda": bool(fit.on_bound[0]), "sigma": bool(fit.on_bound[1])},
+        "on_bound": _pair(fit.on_bound, names, bool),
         "scale_calibrated": bool(fit.scale_calibrated),
         "identification_samples": int(identification_samples),
         "n_samples": len(times),
         "model": {
-            "name": "drcm4",
+            "name": "drcm4" if model.harmonics == 1 and not model.drift else "drcm",
+            "harmonics": int(model.harmonics),
+            "drift": bool(model.drift),
             "tau": model_arguments["tau"],
             "period": model_arguments["period"],
             "R": model_arguments["R"],
             "prior": model_arguments["prior"],
-            "theta0": {"lambda": theta0[0], "sigma": theta0[1]},
+            "theta0": _pair(theta0, names, float),
             "bounds": config.get("bounds"),
             "identification_window": config.get("identification_window"),
         },
@@ -86,6 +90,11 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "value": _num(estimate.daily_mean_final),
             "std": _num(estimate.daily_mean_final_std),
             "track": {"times": times, "values": _nums(estimate.daily_mean), "std": _nums(estimate.daily_mean_std)},
+            "smoothed_value": _num(estimate.smoothed_daily_mean_overall),
+            "smoothed_std": _num(estimate.smoothed_daily_mean_overall_std),
+            "smoothed_track": None if estimate.smoothed_daily_mean is None else {
+                "times": times, "values": _nums(estimate.smoothed_daily_mean),
+                "std": _nums(estimate.smoothed_daily_mean_std)},
         },
         "circadian": {
             "times": times,
@@ -97,6 +106,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             "acrophase_clock_utc": clock_utc(acrophase, start) if estimate.acrophase_clock else None,
             "acrophase_minutes": acrophase,
             "times_utc": times_utc if times_utc is not None else [],
+            "smoothed_curve": _opt_nums(estimate.smoothed_curve),
         },
         "diagnostics": {
             "whiteness": {
@@ -108,7 +118,52 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model_argumen
             },
             "standardized_innovations": _nums(estimate.standardized_innovations),
         },
+        "days": _days(estimate.days),
+        "model_choice": None if choice is None else [
+            {"harmonics": int(c.model.harmonics), "drift": bool(c.model.drift), "loglike": _num(c.loglike),
+             "bic": _num(c.bic), "whiteness_p": _num(c.whiteness_p)}
+            for c in choice.candidates
+        ],
     }
+
+
+def _opt_nums(a: Any) -> list[float | None] | None:
+    return None if a is None else _nums(a)
+
+
+def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
+    """The per-day rows when the series spans more than one local day, else None."""
+    if rows is None or len(rows) < 2:
+        return None
+    return [
+        {
+            "date": r.date.isoformat(), "daily_mean": _num(r.daily_mean), "daily_mean_std": _num(r.daily_mean_std),
+            "change": _num(r.change), "change_std": _num(r.change_std), "amplitude": _num(r.amplitude),
+            "acrophase_clock": r.acrophase_clock, "n_observed": int(r.n_observed), "n_samples": int(r.n_samples),
+        }  # fmt: skip
+        for r in rows
+    ]
+
+
+def day_table(result: dict[str, Any], subject: str | None = None) -> str:
+    """The ``days`` of a result document as a plain-text table ("" without day rows)."""
+    rows = result.get("days")
+    if not rows:
+        return ""
+
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    head = f"per-day answers{'' if subject is None else ' of ' + str(subject)} (Cel)"
+    lines = [head, f"{'date':<10}  {'mean':>7}  {'std':>6}  {'change':>7}  {'std':>6}  {'amplitude':>9}  "
+                   f"{'acrophase':>9}  {'observed':>8}"]  # fmt: skip
+    for r in rows:
+        lines.append(
+            f"{r['date']:<10}  {f(r['daily_mean'], '7.3f')}  {f(r['daily_mean_std'], '6.3f')}  "
+            f"{f(r['change'], '+7.3f')}  {f(r['change_std'], '6.3f')}  {f(r['amplitude'], '9.3f')}  "
+            f"{r['acrophase_clock'] or '-':>9}  {r['n_observed']:>4}/{r['n_samples']:<3}"
+        )
+    return "\n".join(lines) + "\n"
 
 
 #: The problem type of each library error a job can fail with (subclasses before their bases).
