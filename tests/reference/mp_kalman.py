@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import mpmath
 from mpmath import mp, mpf
 
-__all__ = ["MpSystem", "mp_drcm4_system", "mp_kalman", "mp_aqf", "mp_loglik", "mp_aqf_fd_gradient"]
+__all__ = ["MpSystem", "mp_drcm4_system", "mp_kalman", "mp_aqf", "mp_loglik", "mp_fd_gradient", "mp_aqf_fd_gradient"]
 
 
 # ---- tiny dense linear algebra on lists of mpf ---------------------------------------
@@ -96,15 +96,26 @@ class MpSystem:
 
 
 def mp_drcm4_system(model, theta, *, dps: int = 50) -> MpSystem:
-    """The 4dDRCM of eq. 3-5 (docs/method.md section 2) at theta = (lambda, sigma), in mpmath.
+    """The 4dDRCM of eq. 3-5 (docs/method.md section 2) at theta in mpmath: theta = (lambda, sigma), or
+    (lambda, sigma, R) when the measurement noise variance is a parameter (dR/dR = 1).
 
     ``model`` is an :class:`aqf.Drcm4` whose prior has been resolved (explicit x0bar and
-    Pi0 in original coordinates); only its scalar settings and those two arrays are read.
-    With ``stationary_deviation`` Pi0[2, 2] = sigma^2. The float inputs (tau, period, R,
-    Q, theta, x0bar, Pi0) are taken as exact binary numbers.
+    Pi0 in original coordinates); only its scalar settings and those two arrays are read
+    (``model.R`` only when theta has two components). With ``stationary_deviation``
+    Pi0[2, 2] = sigma^2. The float inputs (tau, period, R, Q, theta, x0bar, Pi0) are taken
+    as exact binary numbers.
     """
     mp.dps = dps
-    lam, sig = mpf(float(theta[0])), mpf(float(theta[1]))
+    return _mp_drcm4_system_mp(model, [mpf(float(v)) for v in theta])
+
+
+def _mp_drcm4_system_mp(model, th) -> MpSystem:
+    """As :func:`mp_drcm4_system` with theta given as mpf (not rounded to float64)."""
+    p = len(th)
+    if p not in (2, 3):
+        raise ValueError(f"theta must be (lambda, sigma) or (lambda, sigma, R), got {p} numbers")
+    lam, sig = th[0], th[1]
+    R = th[2] if p == 3 else mpf(float(model.R))
     tau, period = mpf(float(model.tau)), mpf(float(model.period))
     omega = 2 * mp.pi / period
     c, s = mp.cos(omega * tau), mp.sin(omega * tau)
@@ -115,31 +126,33 @@ def mp_drcm4_system(model, theta, *, dps: int = 50) -> MpSystem:
     Gamma = [[zero], [zero], [sig * root], [zero]]
     H = [one, one, one, one]
     # derivatives: dd/dlambda = -tau d; d(root)/dlambda = tau d^2 / root
-    dPhi0 = _zeros(4, 4)
-    dPhi0[2][2] = -tau * d
-    dPhi = [dPhi0, _zeros(4, 4)]
-    dG0, dG1 = _zeros(4, 1), _zeros(4, 1)
-    dG0[2][0] = sig * tau * d * d / root
-    dG1[2][0] = root
+    dPhi = [_zeros(4, 4) for _ in range(p)]
+    dPhi[0][2][2] = -tau * d
+    dGamma = [_zeros(4, 1) for _ in range(p)]
+    dGamma[0][2][0] = sig * tau * d * d / root
+    dGamma[1][2][0] = root
     Pi0 = [[mpf(float(v)) for v in row] for row in model.Pi0]
-    dPi0 = [_zeros(4, 4), _zeros(4, 4)]
+    dPi0 = [_zeros(4, 4) for _ in range(p)]
     if model.stationary_deviation:
         Pi0[2][2] = sig * sig
         dPi0[1][2][2] = 2 * sig
+    dR = [zero] * p
+    if p == 3:
+        dR[2] = one
     return MpSystem(
         Phi=Phi,
         Gamma=Gamma,
         H=H,
         Q=[[mpf(float(model.Q))]],
-        R=mpf(float(model.R)),
+        R=R,
         x0bar=[mpf(float(v)) for v in model.x0bar],
         Pi0=Pi0,
         dPhi=dPhi,
-        dGamma=[dG0, dG1],
-        dH=[[zero] * 4, [zero] * 4],
-        dQ=[[[zero]], [[zero]]],
-        dR=[zero, zero],
-        dx0bar=[[zero] * 4, [zero] * 4],
+        dGamma=dGamma,
+        dH=[[zero] * 4 for _ in range(p)],
+        dQ=[[[zero]] for _ in range(p)],
+        dR=dR,
+        dx0bar=[[zero] * 4 for _ in range(p)],
         dPi0=dPi0,
     )
 
@@ -278,35 +291,32 @@ def mp_loglik(S: MpSystem, z, *, gradient: bool = True):
     return val, grad
 
 
-def mp_aqf_fd_gradient(model, theta, z, *, rel_step: float = 1e-15, dps: int = 50, s: int = 4):
-    """Central differences of the mpmath J with a tiny step (truncation O(h^2) ~ 1e-30).
+def mp_fd_gradient(model, theta, z, *, functional: str = "aqf", rel_step: float = 1e-15, dps: int = 50, s: int = 4):
+    """Central differences of the mpmath J (``functional="aqf"``) or log L (``"loglik"``)
+    with a tiny step (truncation O(h^2) ~ 1e-30).
 
     An independent check of the mpmath sensitivity recursion that uses only the value.
     The step is applied to the mpmath theta, not rounded to float64.
     """
     mp.dps = dps
+
+    def value(th):
+        S = _mp_drcm4_system_mp(model, th)
+        if functional == "aqf":
+            return mp_aqf(S, z, s=s, gradient=False)[0]
+        return mp_loglik(S, z, gradient=False)[0]
+
     grad = []
-    for i in range(2):
+    for i in range(len(theta)):
         vals = []
         for sign in (+1, -1):
-            th = [mpf(float(theta[0])), mpf(float(theta[1]))]
-            h = mpf(rel_step) * th[i]
-            th[i] += sign * h
-            S = _mp_drcm4_system_mp(model, th, dps)
-            vals.append(mp_aqf(S, z, s=s, gradient=False)[0])
+            th = [mpf(float(v)) for v in theta]
+            th[i] += sign * mpf(rel_step) * th[i]
+            vals.append(value(th))
         grad.append((vals[0] - vals[1]) / (2 * mpf(rel_step) * mpf(float(theta[i]))))
     return grad
 
 
-def _mp_drcm4_system_mp(model, th, dps):
-    """As mp_drcm4_system, but theta given as mpf (not rounded to float)."""
-    S = mp_drcm4_system(model, (0.5, 0.5), dps=dps)  # structure and constants
-    lam, sig = th
-    tau, period = mpf(float(model.tau)), mpf(float(model.period))
-    d = mp.exp(-lam * tau)
-    root = mp.sqrt(1 - d * d)
-    S.Phi[2][2] = d
-    S.Gamma[2][0] = sig * root
-    if model.stationary_deviation:
-        S.Pi0[2][2] = sig * sig
-    return S
+def mp_aqf_fd_gradient(model, theta, z, *, rel_step: float = 1e-15, dps: int = 50, s: int = 4):
+    """:func:`mp_fd_gradient` of the AQF."""
+    return mp_fd_gradient(model, theta, z, functional="aqf", rel_step=rel_step, dps=dps, s=s)

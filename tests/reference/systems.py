@@ -167,3 +167,58 @@ def aqf_from_kalman(S: LqgSystem, z: np.ndarray, s: int = 4):
                 grad[i] += e * -(dW[i, k] @ kr.g[t] + W[k] @ kr.dg[i, t])
     nw = present / s
     return total / (2 * nw), grad / nw
+
+
+def _append_zero(a: np.ndarray) -> np.ndarray:
+    """A derivative stack (p, ...) with one more, zero, parameter."""
+    return np.concatenate([a, np.zeros((1,) + a.shape[1:])])
+
+
+@dataclass(frozen=True)
+class FreeNoise:
+    """A single-output model family with the measurement-noise variance R appended to theta.
+
+    theta = (theta_base..., R): R replaces ``base.R``, dR/dR = 1 and no other matrix
+    depends on R. Written independently of the library's own noise parameter, so the
+    tests can compare the two.
+    """
+
+    base: object
+
+    @property
+    def param_names(self):
+        return tuple(self.base.param_names) + ("R",)
+
+    @property
+    def observability_indices(self):
+        return self.base.observability_indices
+
+    def system(self, theta) -> LqgSystem:
+        theta = np.asarray(theta, dtype=float)
+        S = self.base.system(theta[:-1])
+        dR = np.zeros((S.p + 1, 1, 1))
+        dR[-1, 0, 0] = 1.0
+        return LqgSystem(
+            Phi=S.Phi, Gamma=S.Gamma, H=S.H, Q=S.Q, R=np.array([[theta[-1]]]), x0bar=S.x0bar, Pi0=S.Pi0,
+            dPhi=_append_zero(S.dPhi), dGamma=_append_zero(S.dGamma), dH=_append_zero(S.dH),
+            dQ=_append_zero(S.dQ), dR=dR, dx0bar=_append_zero(S.dx0bar), dPi0=_append_zero(S.dPi0),
+        )  # fmt: skip
+
+    def resolve_prior(self, z):
+        return FreeNoise(self.base.resolve_prior(z))
+
+    def default_bounds(self):
+        return np.vstack([self.base.default_bounds(), [[1e-8, 1.0]]])
+
+    def check_domain(self, theta, field="theta"):
+        self.base.check_domain(np.asarray(theta)[:-1], field)
+        if not theta[-1] > 0:
+            raise ValueError(f"{field}: R must be > 0")
+
+    def min_samples(self):
+        return self.base.min_samples()
+
+
+def free_noise_model(base) -> FreeNoise:
+    """``base`` (e.g. an ``aqf.Drcm4``) with R as its last parameter."""
+    return FreeNoise(base)
