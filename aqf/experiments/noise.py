@@ -16,7 +16,10 @@ relative error of (lambda, sigma), |R_hat / R - 1| and the cost:
 ``profile``    AQF for (lambda, sigma) at each R, R the root of mean(r^2 / B) = 1.
 ``aqf3c``      one least-squares problem over (lambda, sigma, R): the AQF residuals plus
                the innovation condition w log mean(r^2 / B) as one more residual (its
-               Jacobian from the same Algorithm-2 pass), w = ``--weight``.
+               Jacobian from the same Algorithm-2 pass), w = ``--weight``, started
+               from the ``ratio`` estimate.
+``aqf3c-grid`` the same, started from the best search candidate at R0 by J (scaled
+               by mean(r^2 / B)), without the AQF fit at R0.
 
 Scenarios: "table1" (theta = (0.01, 0.3), R = 0.125^2, the paper's Table 1) and "probe"
 (theta = (0.01, 0.3), R = 0.02^2, values rounded to 0.01 C). ``--profile-seed`` prints
@@ -43,8 +46,10 @@ from .table2 import N_DAY, THETA0, U_STAR, _single_threaded_blas
 SCENARIOS = {
     "table1": {"theta": (0.01, 0.3), "R": 0.125**2, "round": None},
     "probe": {"theta": (0.01, 0.3), "R": 0.02**2, "round": 0.01},
+    "fast": {"theta": (0.05, 0.5), "R": 0.125**2, "round": None},
+    "mixed": {"theta": (0.02, 0.25), "R": 0.125**2, "round": None},
 }
-FORMULATIONS = ("known", "known-mle", "mle3", "aqf3", "ratio", "ratio2", "profile", "aqf3c")
+FORMULATIONS = ("known", "known-mle", "mle3", "aqf3", "ratio", "ratio2", "profile", "aqf3c", "aqf3c-grid")
 #: lower bound of R in the search (C^2): far below any thermometer's resolution
 R_MIN = 1e-8
 
@@ -185,7 +190,7 @@ def fit_profile(z1, tau, period):
     return np.r_[last[logR], np.exp(logR)], n[0]
 
 
-def fit_aqf3c(z1, tau, period, weight: float):
+def fit_aqf3c(z1, tau, period, weight: float, start: str = "fit"):
     """AQF residuals + weight * log mean(r^2/B) in one bounded least squares in log theta."""
     import aqf
     from scipy.optimize import least_squares
@@ -193,12 +198,23 @@ def fit_aqf3c(z1, tau, period, weight: float):
     from ..functional import prepare, residuals_from_run, run_filter
 
     R0 = moment_noise(z1, tau, period)
-    start_model, start_fit = _aqf_at_R(z1, R0, scale_fallback=False)
-    c = _innovation_ratio(aqf.prepare(start_model, z1), start_fit.theta)
-    u0 = np.log([start_fit.theta[0], start_fit.theta[1] * np.sqrt(c), R0 * c])
     problem = prepare(_FreeNoise(aqf.Drcm4()), z1)
+    if start == "fit":  # the AQF minimiser at R0, scaled by mean(r^2/B)
+        start_model, start_fit = _aqf_at_R(z1, R0, scale_fallback=False)
+        c = _innovation_ratio(aqf.prepare(start_model, z1), start_fit.theta)
+        u0 = np.log([start_fit.theta[0], start_fit.theta[1] * np.sqrt(c), R0 * c])
+        n = [start_fit.n_evaluations + 1]
+    else:  # the best of the search candidates at R0 by J, scaled by mean(r^2/B)
+        from ..functional import aqf_value
+
+        cands = problem.model.search_candidates(z1)
+        cands = cands[np.isclose(cands[:, 2], R0)]
+        values = [aqf_value(problem, c) for c in cands]
+        best = cands[int(np.argmin(values))]
+        c = _innovation_ratio(problem, best)
+        u0 = np.log([best[0], best[1] * np.sqrt(c), R0 * c])
+        n = [len(cands) + 1]
     b = np.log(problem.model.default_bounds())
-    n = [start_fit.n_evaluations + 1]
     cache = {}
 
     def evaluate(u):
@@ -245,8 +261,10 @@ def run_one(args) -> dict:
         theta, nfev = fit_ratio(z1, tau, period, iterations=1 if formulation == "ratio" else 2)
     elif formulation == "profile":
         theta, nfev = fit_profile(z1, tau, period)
-    else:
+    elif formulation == "aqf3c":
         theta, nfev = fit_aqf3c(z1, tau, period, weight)
+    else:
+        theta, nfev = fit_aqf3c(z1, tau, period, weight, start="grid")
     elapsed = time.perf_counter() - t0
     truth = np.asarray(sc["theta"])
     model = aqf.Drcm4(R=float(theta[2]))
@@ -302,7 +320,7 @@ def main(argv=None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--scenario", nargs="+", default=["table1", "probe"], choices=sorted(SCENARIOS))
     ap.add_argument("--formulation", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
-    ap.add_argument("--weight", type=float, default=10.0, help="weight of the innovation condition in aqf3c")
+    ap.add_argument("--weight", type=float, default=1.0, help="weight of the innovation condition in aqf3c")
     ap.add_argument("--profile-seed", type=int, default=None, help="print the profile of J over R for this seed")
     ap.add_argument("--jobs", type=int, default=min(os.cpu_count() or 1, 8))
     a = ap.parse_args(argv)
