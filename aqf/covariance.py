@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .functional import AqfResiduals
+from .functional import CONDITION_WEIGHT, AqfResiduals, InnovationCondition
 
 if TYPE_CHECKING:  # the objective imports this module for fisher_information
     from .objective import Evaluation, Objective
@@ -43,7 +43,7 @@ def estimate_covariance(objective: "Objective", evaluation: "Evaluation") -> np.
     """
     if objective.method == "mle":
         return mle_covariance(objective, evaluation)
-    return aqf_covariance(evaluation.residuals)
+    return aqf_covariance(evaluation.residuals, evaluation.condition)
 
 
 def mle_covariance(objective: "Objective", evaluation: "Evaluation") -> np.ndarray:
@@ -73,20 +73,37 @@ def mle_covariance(objective: "Objective", evaluation: "Evaluation") -> np.ndarr
     return solve_psd(evaluation.info_theta * evaluation.n_obs)
 
 
-def aqf_covariance(res: AqfResiduals) -> np.ndarray:
+def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = None) -> np.ndarray:
     """The M-estimator sandwich A^-1 Omega A^-1 / T of the AQF.
 
     A = 1/T sum deps^T deps (Gauss-Newton) and Omega the Newey-West (Bartlett) long-run
     variance of the per-window scores eps^T deps, since windows overlap and the filter
     correlates them.
+
+    With the innovation-variance condition c = log mean(r^2/B) among the residuals (R
+    estimated, weight w), the estimating equation gains w^2 c dc, and c is the mean of
+    the per-sample terms u_k = r_k^2 / (B_k m) - 1 to first order. So A gains
+    w^2 dc dc^T and the score of window t gains w^2 dc u_t (sample t starts window t;
+    the last s - 1 samples join the last window), and the same Newey-West Omega covers
+    the correlation between the two parts.
     """
     eps = np.nan_to_num(res.eps)  # dropped components contribute nothing
     deps = np.nan_to_num(res.deps)
     scores = np.einsum("tr,ptr->tp", eps, deps)  # s_t = eps_t^T deps_t
+    A_sum = np.einsum("ptr,qtr->pq", deps, deps)
     rows = np.isfinite(res.eps).any(axis=1)
+    if condition is not None:
+        w2 = CONDITION_WEIGHT**2
+        u = np.nan_to_num(condition.terms)
+        T_all = scores.shape[0]
+        per_window = u[:T_all].copy()
+        per_window[-1] += u[T_all:].sum()
+        scores = scores + w2 * np.outer(per_window, condition.gradient)
+        rows = rows | np.isfinite(condition.terms[:T_all])
+        A_sum = A_sum + w2 * rows.sum() * np.outer(condition.gradient, condition.gradient)
     scores = scores[rows]
     T = scores.shape[0]
-    A = np.einsum("ptr,qtr->pq", deps, deps) / T
+    A = A_sum / T
     sc = scores - scores.mean(axis=0)
     lags = int(np.ceil(1.5 * T ** (1.0 / 3.0)))
     omega = sc.T @ sc / T

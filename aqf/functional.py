@@ -43,6 +43,8 @@ __all__ = [
     "aqf_value_and_gradient",
     "LogLikelihood",
     "loglikelihood",
+    "InnovationCondition",
+    "innovation_condition",
     "min_samples",
 ]
 
@@ -293,3 +295,43 @@ def loglikelihood(model, theta, z=None, *, gradient: bool = True) -> LogLikeliho
     problem = _as_problem(model, z, purpose="likelihood")
     _, run = run_filter(problem, theta, sensitivities=gradient)
     return loglikelihood_from_run(run)
+
+
+#: Weight w of the innovation-variance condition among the AQF residuals when R is
+#: estimated (:mod:`aqf.objective`). The AQF is flat along the scale, so the condition
+#: acts as a constraint and the result does not depend on w (docs/accuracy.md: the same
+#: medians for w = 1 ... 100, more passes for larger w).
+CONDITION_WEIGHT = 1.0
+
+
+class InnovationCondition(NamedTuple):
+    """The innovation-variance condition c = log mean(r^2 / B) (0 under the model) at theta."""
+
+    value: float
+    """c = log m, m = mean over the measured samples of r^2 / B = D_B b^2."""
+    gradient: np.ndarray | None
+    """(p,) dc/dtheta = mean(dD_B b^2 + 2 D_B b db) / m (Algorithm 2), or None."""
+    terms: np.ndarray
+    """(N,) r^2 / (B m) - 1 per sample (mean 0; NaN where missing), for the sandwich."""
+
+
+def innovation_condition(run: UDFilterRun) -> InnovationCondition:
+    """log mean(r^2 / B) and its gradient from one filter pass (docs/method.md, section 10).
+
+    With b = (U_B D_B)^-1 r the whitened innovation components are independent with
+    variances D_B, so r^T B^-1 r = sum D_B b^2 and the mean is over the measured
+    components; the derivative of D_B b^2 is dD_B b^2 + 2 D_B b db, from the same
+    Algorithm-2 sensitivities as the likelihood.
+    """
+    ratio = run.d_B * run.b**2  # (N, m)
+    mask = np.isfinite(ratio)
+    m = float(np.mean(ratio[mask]))
+    grad = None
+    if run.db is not None:
+        b, D = run.b[mask], run.d_B[mask]
+        grad = np.array(
+            [float(np.mean(run.dd_B[i][mask] * b * b + 2.0 * D * b * run.db[i][mask])) for i in range(run.db.shape[0])]
+        ) / m
+    with np.errstate(invalid="ignore"):
+        per_sample = np.where(mask.any(axis=1), np.nansum(np.where(mask, ratio, 0.0), axis=1) / np.maximum(mask.sum(axis=1), 1), np.nan)
+    return InnovationCondition(float(np.log(m)), grad, per_sample / m - 1.0)

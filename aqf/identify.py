@@ -55,8 +55,20 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from .covariance import estimate_covariance, fisher_information
+from .estimate import ljung_box
+from .fitwarnings import (
+    FitWarning,
+    bound_warning,
+    collect,
+    convergence_warning,
+    observed_warning,
+    scale_warning,
+    span_warning,
+    whiteness_warning,
+)
 from .functional import Problem, prepare
 from .lqg import ParametrisedModel, Purpose
+from .quantisation import R_MIN, data_resolution
 from .objective import Objective
 from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome
 from .options import METHODS, OPTIMIZERS, FitOptions, check_fit_options
@@ -97,6 +109,9 @@ class FitResult:
     n_search_evaluations : value-only filter passes spent by the search.
     scale_calibrated : (AQF) the noise scale was not identified by the AQF and was fixed by
         the innovation-variance condition instead (see :func:`identify`, ``scale_fallback``).
+    warnings : what a user must know about this fit (:mod:`aqf.fitwarnings`: not white,
+        sigma not identified, on a bound, not converged, shorter than one period, few
+        observed); a fit with warnings is still a result.
     """
 
     theta: np.ndarray
@@ -116,6 +131,7 @@ class FitResult:
     search: str | None = None
     n_search_evaluations: int = 0
     scale_calibrated: bool = False
+    warnings: tuple[FitWarning, ...] = ()
 
 
 def identify(
@@ -158,6 +174,10 @@ def identify(
         innovation-variance condition mean(r^2 / B) = 1 and re-minimise the AQF over the
         other parameters (``FitResult.scale_calibrated``; message says so).
 
+    With R estimated (``aqf.Drcm4(R="estimate")``), the default bounds and theta0 come
+    from the model resolved on ``z``: the lower bound of R is the floor that the data's
+    resolution sets (:func:`aqf.quantisation.noise_floor`).
+
     Returns
     -------
     FitResult
@@ -166,11 +186,18 @@ def identify(
     ------
     InputError, SeriesTooShortError, ParameterDomainError, UnobservableError
     """
-    opts = check_fit_options(
-        model, theta0=model.default_theta0() if theta0 is None else theta0, method=method,
-        optimizer=optimizer, bounds=bounds, search=search, burn_in=burn_in, max_evaluations=max_evaluations,
-    )  # fmt: skip
-    obj = Objective(prepare(model, z, purpose=_PURPOSE[opts.method]), opts.method, opts.burn_in, callback)
+
+    def options(m: ParametrisedModel) -> FitOptions:
+        return check_fit_options(
+            m, theta0=m.default_theta0() if theta0 is None else theta0, method=method, optimizer=optimizer,
+            bounds=bounds, search=search, burn_in=burn_in, max_evaluations=max_evaluations,
+        )  # fmt: skip
+
+    opts = options(model)
+    problem = prepare(model, z, purpose=_PURPOSE[opts.method])
+    if bounds is None or theta0 is None:  # the series may narrow the defaults (the floor of R)
+        opts = options(problem.model)
+    obj = Objective(problem, opts.method, opts.burn_in, callback)
     lo, hi = np.log(opts.bounds[:, 0]), np.log(opts.bounds[:, 1])
     start = _search_start(obj, opts)
     local = LOCAL_OPTIMIZERS[opts.optimizer](
@@ -322,6 +349,7 @@ def _result(
     ev = obj.evaluate(local.u)
     u = local.u
     on_bound = tuple(bool(min(abs(u[i] - lo[i]), abs(u[i] - hi[i])) < _ON_BOUND_LOG_TOL) for i in range(u.size))
+    warnings = _warnings(obj.problem, ev, local, on_bound, calibrated)
     return FitResult(
         theta=ev.theta,
         std_errors=np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan)),
@@ -340,4 +368,36 @@ def _result(
         search=opts.search,
         n_search_evaluations=start.n_search,
         scale_calibrated=calibrated,
+        warnings=warnings,
     )
+
+
+def _warnings(problem: Problem, ev, local: LocalOutcome, on_bound: tuple[bool, ...], calibrated: bool):
+    """The warnings of :mod:`aqf.fitwarnings` for this fit, from its last full pass."""
+    model = problem.model
+    names = model.param_names
+    white = ljung_box(ev.innovations[:, 0])
+    measured = np.flatnonzero(np.isfinite(problem.z).any(axis=1))
+    span = (measured[-1] - measured[0] + 1) * model.tau
+    return collect(
+        convergence_warning(local.converged, local.message),
+        whiteness_warning(white.p_value, white.lags),
+        scale_warning(calibrated, names[model.scale_parameter]) if calibrated else None,
+        bound_warning(on_bound, names, ev.theta, _floor_reasons(problem)),
+        None if model.period is None else span_warning(span, model.period),
+        observed_warning(int(measured.size)),
+    )
+
+
+def _floor_reasons(problem: Problem) -> dict[str, str]:
+    """Why an estimated R has the lower bound it has (for the ``on_bound`` message)."""
+    k = problem.model.noise_parameter
+    if k is None:
+        return {}
+    q = data_resolution(problem.z)
+    if q is None:
+        return {problem.model.param_names[k]: f"the lower bound {R_MIN:g}: no noise beyond that is seen"}
+    return {
+        problem.model.param_names[k]: f"the floor q^2/12 of values recorded with resolution q = {q:.3g}: "
+        "no noise beyond the rounding is seen"
+    }

@@ -119,9 +119,21 @@ class ParametrisedModel(Protocol):
     param_names: tuple[str, ...]
     """Names of theta's components, in order."""
 
+    tau: float
+    """Sampling interval of the series in minutes."""
+
+    period: float | None
+    """Period of the model's rhythm in minutes (the circadian period), or None for a model
+    without one (a series shorter than it gets the ``shorter_than_one_period`` warning)."""
+
     scale_parameter: int | None
     """Index in theta of the process-noise scale that the AQF may leave unidentified
     (``identify``'s scale fallback fixes it by mean(r^2 / B) = 1), or None."""
+
+    noise_parameter: int | None
+    """Index in theta of the measurement-noise variance R when theta includes it, or None.
+    The AQF does not see the absolute scale of the noise (docs/method.md, section 10), so
+    :mod:`aqf.objective` adds the innovation-variance condition to its residuals then."""
 
     @property
     def observability_indices(self) -> tuple[int, ...] | None:

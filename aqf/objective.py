@@ -2,7 +2,10 @@
 
 One full pass of the adaptive UD filter (Algorithm 2) at theta gives the value, the
 gradient and, for the AQF, the window residuals with their Jacobian (eq. 15, 21), or, for
-the likelihood, the expected information. :class:`Objective` memoises the last full pass
+the likelihood, the expected information. When theta includes the measurement noise R
+(``model.noise_parameter``), the AQF's residual vector ends with one more entry, the
+innovation-variance condition w log mean(r^2 / B) (:data:`CONDITION_WEIGHT`): the AQF
+fixes the filter's gain and this entry the scale (docs/method.md, section 10). :class:`Objective` memoises the last full pass
 as an :class:`Evaluation` (the optimizers ask for value, gradient and curvature at the same
 u in turn) and counts every pass it makes, value-only passes included, so that
 ``FitResult.n_evaluations`` is the true cost of a fit.
@@ -18,9 +21,11 @@ import numpy as np
 
 from .covariance import fisher_information
 from .functional import (
+    CONDITION_WEIGHT,
     AqfResiduals,
+    InnovationCondition,
     Problem,
-    aqf_residuals,
+    innovation_condition,
     loglikelihood,
     loglikelihood_from_run,
     residuals_from_run,
@@ -49,6 +54,10 @@ class Evaluation(NamedTuple):
     """"mle": the expected information per measured sample, (p, p); None for "aqf"."""
     n_obs: int
     """Measured scalar samples of the series."""
+    condition: InnovationCondition | None
+    """"aqf" with R estimated: the innovation-variance condition (the last entry of f)."""
+    innovations: np.ndarray
+    """(N, m) standardized innovations r / sqrt(B) (whitened: sqrt(D_B) b), NaN where missing."""
 
 
 class Objective:
@@ -79,15 +88,22 @@ class Objective:
         self._last: Evaluation | None = None
 
     # -- passes ------------------------------------------------------------------------
+    @property
+    def _with_condition(self) -> bool:
+        return self.method == "aqf" and self.problem.model.noise_parameter is not None
+
     def value_only(self, u: np.ndarray) -> float:
         """Objective without sensitivities (for the search); inf outside the domain."""
         theta = np.exp(u)
         self._count_value_pass()
         try:
+            system, run = run_filter(self.problem, theta, sensitivities=False)
             if self.method == "aqf":
-                v = aqf_residuals(self.problem, theta, jacobian=False, burn_in=self.burn_in).value()
+                v = residuals_from_run(self.problem, system, run, burn_in=self.burn_in).value()
+                if self._with_condition:
+                    v += 0.5 * (CONDITION_WEIGHT * innovation_condition(run).value) ** 2
             else:
-                ll = loglikelihood(self.problem, theta, gradient=False)
+                ll = loglikelihood_from_run(run)
                 v = -ll.value / ll.n_obs
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return np.inf
@@ -107,14 +123,22 @@ class Objective:
 
     def _full_pass(self, theta: np.ndarray) -> Evaluation:
         system, run = run_filter(self.problem, theta, sensitivities=True)
+        innovations = run.b * np.sqrt(run.d_B)
         if self.method == "aqf":
             res = residuals_from_run(self.problem, system, run, burn_in=self.burn_in)
             f, jac = res.least_squares()
+            cond = None
+            if self._with_condition:
+                cond = innovation_condition(run)
+                f = np.r_[f, CONDITION_WEIGHT * cond.value]
+                jac = np.vstack([jac, CONDITION_WEIGHT * cond.gradient])
             n_obs = int(np.isfinite(run.b).sum())
-            return Evaluation(theta, 0.5 * float(f @ f), jac.T @ f, res, f, jac, None, n_obs)
+            return Evaluation(theta, 0.5 * float(f @ f), jac.T @ f, res, f, jac, None, n_obs, cond, innovations)
         ll = loglikelihood_from_run(run)
         n = ll.n_obs
-        return Evaluation(theta, -ll.value / n, -ll.gradient / n, None, None, None, fisher_information(run) / n, n)
+        return Evaluation(
+            theta, -ll.value / n, -ll.gradient / n, None, None, None, fisher_information(run) / n, n, None, innovations
+        )
 
     def loglikelihood_gradient(self, theta: np.ndarray) -> np.ndarray:
         """d log L / dtheta at theta exactly (not through u), one counted pass."""

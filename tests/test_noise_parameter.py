@@ -7,8 +7,9 @@ check the AQF gradient and the log-likelihood gradient with respect to R against
 50-digit mpmath reference (tests/reference/mp_kalman.py, whose forward sensitivity
 carries dB = dR + ...), and the likelihood with R free against statsmodels.
 
-theta = (lambda, sigma, R) comes from ``free_noise_model``, which appends R to the
-4dDRCM's theta (dR/dR = 1, every other matrix independent of R).
+theta = (lambda, sigma, R) comes from ``aqf.Drcm4(R="estimate")``; ``free_noise_model``
+(tests/reference/systems.py) builds the same family independently, by appending R to the
+fixed-R 4dDRCM's theta, and must give the same numbers.
 
 Data: one seeded day of the paper's model (R = 0.125^2) and one day of a clinical probe
 (R = 0.02^2, theta = (0.01, 0.3)) rounded to 0.01 C, whose quantisation floor is
@@ -67,7 +68,12 @@ def _day(kind: str) -> np.ndarray:
 @pytest.fixture(scope="module")
 def problems():
     """Both days with the "auto" prior resolved (the prior does not depend on theta)."""
-    return {kind: aqf.prepare(free_noise_model(aqf.Drcm4()), _day(kind)) for kind in ("paper", "probe")}
+    return {kind: aqf.prepare(aqf.Drcm4(R="estimate"), _day(kind)) for kind in ("paper", "probe")}
+
+
+def _fixed(problem, R):
+    """The same resolved model with R fixed (same x0bar and Pi0)."""
+    return aqf.prepare(aqf.Drcm4(R=R, x0bar=problem.model.x0bar, Pi0=problem.model.Pi0, stationary_deviation=True), problem.z)
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +82,7 @@ def exact(problems):
     out = {}
     for kind, theta in CASES:
         pr = problems[kind]
-        S = mp_drcm4_system(pr.model.base, theta, dps=MP_DPS)
+        S = mp_drcm4_system(pr.model, theta, dps=MP_DPS)
         J, G = mp_aqf(S, pr.z[:, 0])
         L, GL = mp_loglik(S, pr.z[:, 0])
         out[kind, theta] = (float(J), np.array([float(g) for g in G]), float(L), np.array([float(g) for g in GL]))
@@ -99,16 +105,28 @@ def test_loglikelihood_gradient_with_R_free_vs_mpmath(problems, exact, kind, the
     assert np.all(np.abs(ll.gradient - GLe) / np.abs(GLe) < RTOL_EXTENDED), (ll.gradient, GLe)
 
 
-def test_R_derivative_leaves_the_other_components_unchanged(problems):
-    """Appending R to theta changes neither J, log L nor their (lambda, sigma) derivatives."""
+@pytest.mark.parametrize("R", [R_PAPER, R_PROBE])
+def test_R_as_a_parameter_leaves_the_other_components_unchanged(problems, R):
+    """R in theta changes neither J, log L nor their (lambda, sigma) derivatives."""
     for kind in ("paper", "probe"):
         pr = problems[kind]
-        base = aqf.prepare(pr.model.base, pr.z)
-        J3, G3 = aqf.aqf_value_and_gradient(pr, np.array([0.01, 0.3, pr.model.base.R]))
+        base = _fixed(pr, R)
+        J3, G3 = aqf.aqf_value_and_gradient(pr, np.array([0.01, 0.3, R]))
         J2, G2 = aqf.aqf_value_and_gradient(base, np.array([0.01, 0.3]))
         assert J3 == J2 and np.array_equal(G3[:2], G2)
-        ll3, ll2 = aqf.loglikelihood(pr, np.array([0.01, 0.3, pr.model.base.R])), aqf.loglikelihood(base, np.array([0.01, 0.3]))
+        ll3, ll2 = aqf.loglikelihood(pr, np.array([0.01, 0.3, R])), aqf.loglikelihood(base, np.array([0.01, 0.3]))
         assert ll3.value == ll2.value and np.array_equal(ll3.gradient[:2], ll2.gradient)
+
+
+@pytest.mark.parametrize("kind,theta", CASES, ids=IDS)
+def test_library_noise_parameter_equals_the_independent_construction(problems, kind, theta):
+    pr = problems[kind]
+    other = aqf.prepare(free_noise_model(_fixed(pr, R_PAPER).model), pr.z)
+    th = np.array(theta)
+    J, G = aqf.aqf_value_and_gradient(pr, th)
+    Jo, Go = aqf.aqf_value_and_gradient(other, th)
+    assert J == Jo and np.array_equal(G, Go)
+    assert aqf.loglikelihood(pr, th).value == aqf.loglikelihood(other, th).value
 
 
 @pytest.mark.parametrize("functional", ["aqf", "loglik"])
@@ -118,9 +136,9 @@ def test_mpmath_R_sensitivity_is_self_consistent(problems, functional):
     pr = problems["probe"]
     z = pr.z[:48, 0]
     for theta in ((0.01, 0.3, R_FLOOR), (0.01, 0.3, R_PROBE)):
-        S = mp_drcm4_system(pr.model.base, theta, dps=MP_DPS)
+        S = mp_drcm4_system(pr.model, theta, dps=MP_DPS)
         G = (mp_aqf if functional == "aqf" else mp_loglik)(S, z)[1]
-        Gfd = mp_fd_gradient(pr.model.base, theta, z, functional=functional, dps=MP_DPS)
+        Gfd = mp_fd_gradient(pr.model, theta, z, functional=functional, dps=MP_DPS)
         for g, gfd in zip(G, Gfd):
             assert abs((g - gfd) / gfd) < RTOL_MP_SELF
 
@@ -133,7 +151,7 @@ THETA_SM = [(0.01, 0.3, R_PAPER), (1e-4, 1e-4, R_PAPER), (0.01, 0.3, R_FLOOR), (
 def test_loglikelihood_with_R_free_equals_statsmodels(problems, kind, theta):
     """statsmodels' MLEModel with obs_cov as its third parameter, at the same theta."""
     pr = problems[kind]
-    mod = Drcm4StateSpace(pr.z[:, 0], pr.model.base, theta, free_noise=True)
+    mod = Drcm4StateSpace(pr.z[:, 0], _fixed(pr, R_PAPER).model, theta, free_noise=True)
     ref = float(mod.loglike(np.asarray(theta, dtype=float)))
     ll = aqf.loglikelihood(pr, np.array(theta), gradient=False)
     assert abs(ll.value - ref) / abs(ref) < RTOL_LOGLIK_STATSMODELS
@@ -143,7 +161,7 @@ def test_loglikelihood_R_gradient_vs_statsmodels_differences(problems):
     """d log L / dR against Richardson differences of statsmodels' value (probe day, R at
     the truth and at the floor)."""
     pr = problems["probe"]
-    mod = Drcm4StateSpace(pr.z[:, 0], pr.model.base, (0.01, 0.3, R_PROBE), free_noise=True)
+    mod = Drcm4StateSpace(pr.z[:, 0], _fixed(pr, R_PAPER).model, (0.01, 0.3, R_PROBE), free_noise=True)
     for theta in ((0.01, 0.3, R_PROBE), (0.01, 0.3, R_FLOOR)):
         theta = np.array(theta)
         g = aqf.loglikelihood(pr, theta).gradient

@@ -3,7 +3,8 @@
 State x = [x1, x2, x3, x4]: (x1, x2) a 24 h rotation pair whose sum x1 + x2 is the
 circadian wave, x3 an AR(1) thermoregulation deviation with decay lambda (per minute)
 and stationary standard deviation sigma (C), x4 the constant daily mean. One output
-z = x1 + x2 + x3 + x4 + v with v ~ N(0, R). theta = [lambda, sigma].
+z = x1 + x2 + x3 + x4 + v with v ~ N(0, R). theta = [lambda, sigma], or
+[lambda, sigma, R] when the measurement noise is estimated (``R="estimate"``).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ import numpy as np
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout, check_theta
+from ..quantisation import R_MIN, noise_floor
 from ..ud import ud_factor
-from .prior import LIKELIHOOD_INFLATION, auto_prior, search_candidates
+from .prior import LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
 __all__ = ["Drcm4", "PRIORS"]
 
@@ -28,6 +30,13 @@ PriorName = Literal["auto", "diffuse", "paper", "explicit"]
 _DIFFUSE_PI0 = np.diag([1.0, 1.0, 1.0, 4.0])
 #: Length of the start used for the diffuse prior's robust level (minutes).
 _LEVEL_WINDOW_MIN = 60.0
+#: The paper's measurement noise variance (C^2): the default R, and the start of R when
+#: it is estimated.
+R_PAPER = 0.125**2
+#: Upper bound of an estimated R (C^2): a noise std of 1 C is no thermometer's.
+_R_MAX = 1.0
+#: Factors applied to the data's moment estimate of R in the search candidates.
+_R_CANDIDATE_FACTORS = (0.25, 4.0)
 
 
 def _weights(*w: float) -> np.ndarray:
@@ -46,8 +55,11 @@ class Drcm4:
         Sampling interval in minutes (5 in the paper).
     period : float
         Circadian period T_n in minutes (1440).
-    R : float
-        Measurement noise variance (C^2), 0.125^2 in the paper.
+    R : float or "estimate"
+        Measurement noise variance (C^2), 0.125^2 in the paper; "estimate" makes it the
+        third parameter, theta = [lambda, sigma, R]. Then the AQF identifies the gain and
+        the innovation-variance condition the scale (docs/method.md, section 10), and R
+        is bounded below by the resolution of the data (:func:`aqf.quantisation.noise_floor`).
     Q : float
         Variance of the driving noise w (1 in the paper; sigma carries the scale).
     u_star : float, optional
@@ -69,22 +81,23 @@ class Drcm4:
     stationary_deviation : bool, optional
         Replace Pi0[2, 2] by sigma^2, the stationary variance of x3, so that Pi0 follows
         theta. Default: True for "paper" and "auto", False otherwise.
+    R_floor : float, optional
+        Lower bound of an estimated R (C^2). :meth:`prior_for` sets it from the series
+        (q^2 / 12 on a grid of step q); default :data:`aqf.quantisation.R_MIN`.
     """
 
     tau: float = 5.0
     period: float = 1440.0
-    R: float = 0.125**2
+    R: float | Literal["estimate"] = R_PAPER
     Q: float = 1.0
     u_star: float | None = None
     prior: PriorName | None = None
     x0bar: np.ndarray | None = field(default=None, repr=False)
     Pi0: np.ndarray | None = field(default=None, repr=False)
     stationary_deviation: bool | None = None
+    R_floor: float | None = None
 
-    param_names = ("lambda", "sigma")
     observability_indices = (4,)
-    #: theta index of the process-noise scale (for identify's AQF scale fallback)
-    scale_parameter = 1
     #: daily mean x4, circadian wave x1 + x2, deviation x3
     readout = StateReadout(
         daily_mean=_weights(0.0, 0.0, 0.0, 1.0),
@@ -93,7 +106,13 @@ class Drcm4:
     )
 
     def __post_init__(self) -> None:
-        for name in ("tau", "period", "R", "Q"):
+        if isinstance(self.R, str) and self.R != "estimate":
+            raise InputError(f'R must be a positive number or "estimate", got {self.R!r}', field="R")
+        if self.R_floor is not None and not (
+            isinstance(self.R_floor, (int, float)) and math.isfinite(self.R_floor) and self.R_floor > 0
+        ):
+            raise InputError(f"R_floor must be a positive finite number, got {self.R_floor!r}", field="R_floor")
+        for name in ("tau", "period", "Q") + (() if self.estimates_noise else ("R",)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be a positive finite number, got {value!r}", field=name)
@@ -133,13 +152,48 @@ class Drcm4:
         if self.stationary_deviation is None:
             object.__setattr__(self, "stationary_deviation", prior in ("paper", "auto"))
 
-    # -- parameter domain ---------------------------------------------------------------
+    # -- parameters ---------------------------------------------------------------------
+    @property
+    def estimates_noise(self) -> bool:
+        """R is the third parameter (``R="estimate"``)."""
+        return isinstance(self.R, str)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return ("lambda", "sigma", "R") if self.estimates_noise else ("lambda", "sigma")
+
+    @property
+    def scale_parameter(self) -> int | None:
+        """sigma, for identify's AQF scale fallback; None when R is estimated, because the
+        AQF's objective then carries the innovation-variance condition itself."""
+        return None if self.estimates_noise else 1
+
+    @property
+    def noise_parameter(self) -> int | None:
+        return 2 if self.estimates_noise else None
+
+    @property
+    def _prior_R(self) -> float:
+        """The R given to the "auto" prior (which does not depend on it): the paper's when estimated."""
+        return R_PAPER if self.estimates_noise else float(self.R)
+
+    @property
+    def noise_floor(self) -> float:
+        """The lower bound of an estimated R."""
+        return R_MIN if self.R_floor is None else float(self.R_floor)
+
     def default_bounds(self) -> np.ndarray:
-        """lambda in [1e-6, 1] per minute, sigma in [1e-6, 10] C."""
-        return np.array([[1e-6, 1.0], [1e-6, 10.0]])
+        """lambda in [1e-6, 1] per minute, sigma in [1e-6, 10] C; an estimated R in
+        [:attr:`noise_floor`, 1] C^2."""
+        b = [[1e-6, 1.0], [1e-6, 10.0]]
+        if self.estimates_noise:
+            b.append([self.noise_floor, max(_R_MAX, 2.0 * self.noise_floor)])
+        return np.array(b)
 
     def check_domain(self, theta: np.ndarray, field: str = "theta") -> None:
-        theta = check_theta(theta, 2, field)
+        theta = check_theta(theta, len(self.param_names), field)
+        if self.estimates_noise and not theta[2] > 0:
+            raise ParameterDomainError(f"{field}: R must be > 0, got {theta[2]!r}", field=field)
         if theta[0] <= 0:
             raise ParameterDomainError(
                 f"{field}: lambda must be > 0 (lambda = 0 makes the model unobservable, "
@@ -181,15 +235,19 @@ class Drcm4:
           0.081 C); with the diffuse covariance the coverage is 94 % (std 0.077 C, RMS
           error 0.079 C). See docs/accuracy.md.
 
-        A model whose prior is already explicit is returned unchanged.
+        With ``R="estimate"`` the floor of R is set from the resolution of ``z`` (unless
+        ``R_floor`` is given). A model whose prior is already explicit is otherwise
+        returned unchanged.
         """
         if purpose not in PURPOSES:
             raise InputError(f"purpose must be one of {PURPOSES}, got {purpose!r}", field="purpose")
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if self.estimates_noise and self.R_floor is None:
+            return replace(self, R_floor=noise_floor(z)).prior_for(purpose, z)
         if self.prior == "explicit":
             return self
-        z = np.asarray(z, dtype=float).reshape(-1)
         if self.prior == "auto" and purpose == "likelihood":
-            x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self.R, inflation=LIKELIHOOD_INFLATION)
+            x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R, inflation=LIKELIHOOD_INFLATION)
             return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
         if self.prior == "paper":
             x0bar = self.true_initial_state()
@@ -200,7 +258,7 @@ class Drcm4:
             x0bar = np.array([0.0, 0.0, 0.0, float(np.median(head))])
             Pi0 = _DIFFUSE_PI0.copy()
         else:
-            x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self.R)
+            x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R)
         resolved = replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
         if self.prior == "auto" and purpose == "estimate":
             return replace(resolved, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
@@ -208,18 +266,21 @@ class Drcm4:
 
     # -- the system of eq. 3-5 ----------------------------------------------------------
     def system(self, theta: np.ndarray) -> LqgSystem:
-        """S(theta) and its derivatives with respect to theta = [lambda, sigma].
+        """S(theta) and its derivatives with respect to theta = [lambda, sigma(, R)].
 
         d = exp(-lambda tau), dd/dlambda = -tau d;
         Gamma_3 = sigma sqrt(1 - d^2): dGamma_3/dlambda = sigma tau d^2 / sqrt(1 - d^2),
-        dGamma_3/dsigma = sqrt(1 - d^2).
+        dGamma_3/dsigma = sqrt(1 - d^2); an estimated R enters only R itself, dR/dR = 1
+        (docs/method.md, section 5.4).
         """
         if self.prior != "explicit":
             raise InputError(
                 f'prior "{self.prior}" depends on the data: call prior_for(purpose, z) first', field="prior"
             )
+        p = len(self.param_names)
         lam, sig = theta[0], theta[1]
-        if not (lam > 0 and sig > 0):
+        R = theta[2] if self.estimates_noise else self.R
+        if not (lam > 0 and sig > 0 and R > 0):
             self.check_domain(theta)
         c, s = math.cos(self.omega * self.tau), math.sin(self.omega * self.tau)
         d = math.exp(-lam * self.tau)
@@ -227,30 +288,33 @@ class Drcm4:
         Phi = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, d, 0], [0, 0, 0, 1.0]])
         Gamma = np.array([[0.0], [0.0], [sig * root], [0.0]])
         H = np.ones((1, 4))
-        dPhi = np.zeros((2, 4, 4))
+        dPhi = np.zeros((p, 4, 4))
         dPhi[0, 2, 2] = -self.tau * d
-        dGamma = np.zeros((2, 4, 1))
+        dGamma = np.zeros((p, 4, 1))
         dGamma[0, 2, 0] = sig * self.tau * d * d / root
         dGamma[1, 2, 0] = root
         Pi0 = np.array(self.Pi0, dtype=float)
-        dPi0 = np.zeros((2, 4, 4))
+        dPi0 = np.zeros((p, 4, 4))
         if self.stationary_deviation:
             Pi0[2, 2] = sig * sig
             dPi0[1, 2, 2] = 2.0 * sig
+        dR = np.zeros((p, 1, 1))
+        if self.estimates_noise:
+            dR[2, 0, 0] = 1.0
         return LqgSystem(
             Phi=Phi,
             Gamma=Gamma,
             H=H,
             Q=np.array([[float(self.Q)]]),
-            R=np.array([[float(self.R)]]),
+            R=np.array([[float(R)]]),
             x0bar=np.array(self.x0bar, dtype=float),
             Pi0=Pi0,
             dPhi=dPhi,
             dGamma=dGamma,
-            dH=np.zeros((2, 1, 4)),
-            dQ=np.zeros((2, 1, 1)),
-            dR=np.zeros((2, 1, 1)),
-            dx0bar=np.zeros((2, 4)),
+            dH=np.zeros((p, 1, 4)),
+            dQ=np.zeros((p, 1, 1)),
+            dR=dR,
+            dx0bar=np.zeros((p, 4)),
             dPi0=dPi0,
         )
 
@@ -259,15 +323,25 @@ class Drcm4:
 
         See :func:`aqf.models.prior.search_candidates` (a cosinor-residual moment estimate
         and a 4 x 3 log-grid scaled by the residual spread). Independent of the prior.
+        With R estimated, every candidate carries the data's moment estimate R0 of R
+        (:func:`aqf.models.prior.moment_noise`), and the moment candidate also R0 / 4
+        and 4 R0.
         """
         z = np.asarray(z, dtype=float)
         z1 = z[:, 0] if z.ndim == 2 else z
-        cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.R)
         b = self.default_bounds()
-        return np.clip(cand, b[:, 0], b[:, 1])
+        if not self.estimates_noise:
+            return np.clip(search_candidates(z1, tau=self.tau, period=self.period, R=self.R), b[:, 0], b[:, 1])
+        R0 = float(np.clip(moment_noise(z1, tau=self.tau, period=self.period), b[2, 0], b[2, 1]))
+        cand = search_candidates(z1, tau=self.tau, period=self.period, R=R0)
+        rows = [np.r_[c, R0] for c in cand] + [np.r_[cand[0], R0 * f] for f in _R_CANDIDATE_FACTORS]
+        return np.clip(np.array(rows), b[:, 0], b[:, 1])
 
     def default_theta0(self) -> np.ndarray:
-        """The paper's start (1e-4, 1e-4) of Algorithm 3."""
+        """The paper's start (1e-4, 1e-4) of Algorithm 3; with R estimated, R starts at the
+        paper's 0.125^2 (or at 4 times the floor of R if that is higher)."""
+        if self.estimates_noise:
+            return np.array([1e-4, 1e-4, max(R_PAPER, 4.0 * self.noise_floor)])
         return np.array([1e-4, 1e-4])
 
     def min_samples(self) -> int:

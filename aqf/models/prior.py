@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "search_candidates"]
+__all__ = ["cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "moment_noise", "search_candidates"]
 
 
 def cosinor_design(k: np.ndarray, tau: float, period: float, harmonics: int = 1) -> np.ndarray:
@@ -139,6 +139,20 @@ def moment_theta(
         d, sig2 = 0.5, sig2_floor
     lam = -np.log(d) / tau
     return np.array([lam, np.sqrt(max(sig2, 1e-12))])
+
+
+def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
+    """A moment estimate of the measurement noise variance R from the cosinor residuals.
+
+    The residual e = z - cosinor is approximately x3 + v with autocovariance
+    c(0) = sigma^2 + R and c(k) = sigma^2 d^k for k >= 1, so R = c(0) minus the AR(1)
+    part extrapolated to lag 0 (the intercept of :func:`moment_theta`), kept at least
+    5 % of c(0). Only a start for the search (docs/accuracy.md, "The measurement noise R
+    as a parameter").
+    """
+    _, _, resid_var = cosinor_fit(z, tau, period)
+    sig = moment_theta(z, tau=tau, period=period, R=0.0)[1]
+    return float(max(resid_var - sig * sig, 0.05 * resid_var))
 
 
 def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> np.ndarray:

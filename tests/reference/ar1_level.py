@@ -45,8 +45,10 @@ class Ar1Level:
     x0: tuple[float, float] | None = None
 
     param_names = ("lambda", "sigma")
+    period = None
     observability_indices = (2,)
     scale_parameter = 1
+    noise_parameter = None
     readout = StateReadout(daily_mean=np.array([0.0, 1.0]), circadian=None, deviation=np.array([1.0, 0.0]))
 
     def prior_for(self, purpose: Purpose, z: np.ndarray) -> "Ar1Level":

@@ -179,8 +179,9 @@ class FreeNoise:
     """A single-output model family with the measurement-noise variance R appended to theta.
 
     theta = (theta_base..., R): R replaces ``base.R``, dR/dR = 1 and no other matrix
-    depends on R. Written independently of the library's own noise parameter, so the
-    tests can compare the two.
+    depends on R. Written independently of the library's own noise parameter
+    (``aqf.Drcm4(R="estimate")``), so the tests can compare the two. Only what the
+    filters and :func:`aqf.prepare` use is provided.
     """
 
     base: object
@@ -193,6 +194,8 @@ class FreeNoise:
     def observability_indices(self):
         return self.base.observability_indices
 
+    noise_parameter = None  # no innovation condition: these tests look at the plain AQF
+
     def system(self, theta) -> LqgSystem:
         theta = np.asarray(theta, dtype=float)
         S = self.base.system(theta[:-1])
@@ -204,8 +207,8 @@ class FreeNoise:
             dQ=_append_zero(S.dQ), dR=dR, dx0bar=_append_zero(S.dx0bar), dPi0=_append_zero(S.dPi0),
         )  # fmt: skip
 
-    def resolve_prior(self, z):
-        return FreeNoise(self.base.resolve_prior(z))
+    def prior_for(self, purpose, z):
+        return FreeNoise(self.base.prior_for(purpose, z))
 
     def default_bounds(self):
         return np.vstack([self.base.default_bounds(), [[1e-8, 1.0]]])
