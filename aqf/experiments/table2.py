@@ -11,11 +11,20 @@ Why both days: the filter's day-2 estimates then use day 1 as their past, which 
 user who filters a long recording gets; a restart on day 2 alone would re-spend the
 transient of the prior on day 2 (``--day2 restart`` measures that variant).
 
+The measurement noise: ``--R`` is the true R of the simulation (default the paper's
+0.125^2), ``--round`` rounds the simulated values to a grid (0.01 for a clinical probe),
+and ``--noise`` says how each fit treats R: "known" (the true R), "estimate"
+(``aqf.Drcm4(R="estimate")``, theta = (lambda, sigma, R)) or "paper" (R fixed at
+0.125^2 whatever the truth). With R estimated a second table reports R_hat and the
+whiteness of the day-1 innovations.
+
 Usage::
 
     python -m aqf.experiments.table2 --replications 100
     python -m aqf.experiments.table2 --replications 100 --prior auto paper diffuse --method aqf mle
     python -m aqf.experiments.table2 --replications 20 --method aqf --optimizer lbfgsb --search none
+    python -m aqf.experiments.table2 --replications 100 --prior auto --noise known estimate
+    python -m aqf.experiments.table2 --replications 100 --prior auto --R 0.0004 --round 0.01 --noise known estimate paper
 
 Prints one row per (method, optimizer, prior, search) and a standard-error calibration
 table; ``--markdown`` prints the tables as Markdown; ``--fig docs/fig1.png`` writes the
@@ -37,6 +46,8 @@ THETA_TRUE = np.array([0.01, 0.3])
 U_STAR = 36.0
 N_DAY = 288
 THETA0 = (1e-4, 1e-4)
+R_PAPER = 0.125**2
+NOISE = ("known", "estimate", "paper")
 
 
 @dataclass
@@ -51,21 +62,29 @@ class Config:
     u_star: float = U_STAR
     phase_hours: float = 0.0
     missing: float = 0.0
+    noise: str = "known"
+    R_true: float = R_PAPER
+    round_to: float | None = None
 
     def label(self) -> str:
         opt = self.optimizer or {"aqf": "least_squares", "mle": "scoring"}[self.method]
         s = self.search or "none"
         extra = f" burn_in={self.burn_in}" if self.burn_in else ""
         extra += " day2=restart" if self.day2 == "restart" else ""
+        extra += f" R={self.noise}" if self.noise != "known" else ""
         return f"{self.method:4s} {opt:13s} {self.prior:8s} {s:5s}{extra}"
 
+    def fit_R(self):
+        """The R of the fitted model: the truth, "estimate", or the paper's value."""
+        return {"known": self.R_true, "estimate": "estimate", "paper": R_PAPER}[self.noise]
 
-def make_model(prior: str, u_star: float = U_STAR):
+
+def make_model(prior: str, u_star: float = U_STAR, R=R_PAPER):
     import aqf
 
     if prior == "paper":
-        return aqf.Drcm4(u_star=u_star, prior="paper")
-    return aqf.Drcm4(prior=prior)
+        return aqf.Drcm4(u_star=u_star, prior="paper", R=R)
+    return aqf.Drcm4(prior=prior, R=R)
 
 
 def initial_state(u_star: float, phase_hours: float) -> np.ndarray:
@@ -94,7 +113,11 @@ def run_one(args) -> dict:
     cfg, seed = args
     theta_true = np.asarray(cfg.theta_true, dtype=float)
     x0 = initial_state(cfg.u_star, cfg.phase_hours)
-    z, x = aqf.simulate(aqf.Drcm4(u_star=cfg.u_star), theta_true, 2 * N_DAY, seed=seed, x0=x0, return_states=True)
+    z, x = aqf.simulate(
+        aqf.Drcm4(u_star=cfg.u_star, R=cfg.R_true), theta_true, 2 * N_DAY, seed=seed, x0=x0, return_states=True
+    )
+    if cfg.round_to:
+        z = np.round(z / cfg.round_to) * cfg.round_to
     if cfg.missing > 0:
         # gaps: a fraction of the samples in runs of 1..12 (up to an hour), own seeded stream
         rng = np.random.default_rng(10**6 + seed)
@@ -102,10 +125,10 @@ def run_one(args) -> dict:
         while np.isnan(z).mean() < cfg.missing:
             start = int(rng.integers(0, z.size))
             z[start : start + int(rng.integers(1, 13))] = np.nan
-    model = make_model(cfg.prior, cfg.u_star)
+    model = make_model(cfg.prior, cfg.u_star, cfg.fit_R())
     t0 = time.perf_counter()
     fit = aqf.identify(
-        model, z[:N_DAY], THETA0, method=cfg.method, optimizer=cfg.optimizer,
+        model, z[:N_DAY], None if cfg.noise == "estimate" else THETA0, method=cfg.method, optimizer=cfg.optimizer,
         search=cfg.search, burn_in=cfg.burn_in,
     )
     elapsed = time.perf_counter() - t0
@@ -119,12 +142,19 @@ def run_one(args) -> dict:
     truth_circ = x[N_DAY:, 0] + x[N_DAY:, 1]
     dm = np.asarray(est.daily_mean)[sl] - cfg.u_star
     dm_std = np.asarray(est.daily_mean_std)[sl]
+    R_hat = float(fit.theta[2]) if cfg.noise == "estimate" else float(cfg.fit_R())
+    white_day1 = aqf.estimate(model, fit.theta, z[:N_DAY]).whiteness.p_value
     return {
         "seed": seed,
-        "theta": fit.theta,
-        "se": fit.std_errors,
+        "theta": fit.theta[:2],
+        "se": fit.std_errors[:2],
         "theta_true": theta_true,
-        "relerr": float(np.linalg.norm(fit.theta - theta_true) / np.linalg.norm(theta_true)),
+        "relerr": float(np.linalg.norm(fit.theta[:2] - theta_true) / np.linalg.norm(theta_true)),
+        "R_hat": R_hat,
+        "R_se": float(fit.std_errors[2]) if cfg.noise == "estimate" else np.nan,
+        "R_on_bound": bool(cfg.noise == "estimate" and fit.on_bound[2]),
+        "white_p": float(white_day1),
+        "codes": [w.code for w in fit.warnings],
         "on_bound": any(fit.on_bound),
         "converged": bool(fit.converged),
         "dm_mean": float(np.mean(dm)),
@@ -169,6 +199,38 @@ def summarise(rows: list[dict]) -> dict:
     }
 
 
+def summarise_noise(rows: list[dict], R_true: float) -> dict:
+    """R_hat and the whiteness of the day-1 innovations over the replications."""
+    R = np.array([x["R_hat"] for x in rows])
+    err = np.abs(R / R_true - 1.0)
+    se = np.array([x["R_se"] for x in rows])
+    return {
+        "R_median": float(np.median(R)),
+        "R_err_median": float(np.median(err)),
+        "R_err_p90": float(np.quantile(err, 0.9)),
+        "R_on_bound": int(sum(x["R_on_bound"] for x in rows)),
+        "R_coverage": float(np.mean(np.abs(R - R_true) <= 1.96 * se)) if np.all(np.isfinite(se)) else np.nan,
+        "white05": float(np.mean([x["white_p"] > 0.05 for x in rows])),
+        "not_white": int(sum("innovations_not_white" in x["codes"] for x in rows)),
+    }
+
+
+def noise_table(results: list[tuple[Config, dict, dict]]) -> str:
+    out = [
+        "| method | prior | R | true R | median theta err | median R_hat | median abs(R_hat/R - 1) | p90 | "
+        "R on its floor | 95% coverage of R | day-1 LB p > 0.05 | innovations_not_white warnings |",
+        "|" + "---|" * 12,
+    ]
+    for cfg, s, ns in results:
+        cover = "-" if not np.isfinite(ns["R_coverage"]) else f"{ns['R_coverage']:.2f}"
+        out.append(
+            f"| {cfg.method} | {cfg.prior} | {cfg.noise} | {cfg.R_true:.3g} | {s['median']:.3f} | {ns['R_median']:.3g} | "
+            f"{ns['R_err_median']:.3f} | {ns['R_err_p90']:.3f} | {ns['R_on_bound']} | {cover} | {ns['white05']:.2f} | "
+            f"{ns['not_white']} |"
+        )
+    return "\n".join(out)
+
+
 HEAD = (
     "method optimizer     prior    search |   n | median   mean    p90 | bound nonconv | "
     "dm2 mean  dm2 RMS cover | curve RMS circ RMS | ms/fit  evals (search)"
@@ -183,6 +245,10 @@ def format_row(cfg: Config, s: dict) -> str:
     )
 
 
+def noise_tag(cfg: Config) -> str:
+    return f", R {cfg.noise}" if cfg.noise != "known" else ""
+
+
 def markdown_tables(results: list[tuple[Config, dict]]) -> str:
     out = [
         "| method | optimizer | prior | search | n | median | mean | p90 | on bound | not conv. | "
@@ -194,6 +260,7 @@ def markdown_tables(results: list[tuple[Config, dict]]) -> str:
         opt = cfg.optimizer or {"aqf": "least_squares", "mle": "scoring"}[cfg.method]
         search = (cfg.search or "none") + (f", burn_in={cfg.burn_in}" if cfg.burn_in else "")
         search += ", day-2 restart" if cfg.day2 == "restart" else ""
+        search += noise_tag(cfg)
         out.append(
             f"| {cfg.method} | {opt} | {cfg.prior} | {search} | {s['n']} | {s['median']:.3f} | {s['mean']:.3f} | "
             f"{s['p90']:.3f} | {s['on_bound']} | {s['not_converged']} | {s['dm_mean']:+.4f} | {s['dm_rms']:.4f} | "
@@ -208,7 +275,7 @@ def markdown_tables(results: list[tuple[Config, dict]]) -> str:
     for cfg, s in results:
         opt = cfg.optimizer or {"aqf": "least_squares", "mle": "scoring"}[cfg.method]
         out.append(
-            f"| {cfg.method} | {opt} | {cfg.prior} | {cfg.search or 'none'} | {s['theta_median'][0]:.4f} | "
+            f"| {cfg.method} | {opt} | {cfg.prior} | {cfg.search or 'none'}{noise_tag(cfg)} | {s['theta_median'][0]:.4f} | "
             f"{s['theta_median'][1]:.3f} | {s['theta_sd'][0]:.4f} ({s['theta_sd_robust'][0]:.4f}) | "
             f"{s['theta_sd'][1]:.3f} ({s['theta_sd_robust'][1]:.3f}) | {s['se_median'][0]:.4f} | "
             f"{s['se_median'][1]:.3f} | {s['coverage'][0]:.2f} | {s['coverage'][1]:.2f} |"
@@ -232,6 +299,10 @@ def main(argv=None) -> int:
     ap.add_argument("--phase-hours", type=float, default=0.0,
                     help="advance the circadian phase of x0 by this many hours (the paper prior does not know it)")
     ap.add_argument("--missing", type=float, default=0.0, help="fraction of samples removed in gaps of 5-60 min")
+    ap.add_argument("--R", type=float, default=R_PAPER, help="true measurement noise variance (default 0.125^2)")
+    ap.add_argument("--round", type=float, default=None, help="round the simulated values to this grid (C)")
+    ap.add_argument("--noise", nargs="+", default=["known"], choices=NOISE,
+                    help="R of the fit: the truth, estimated, or the paper's 0.125^2 (default known)")
     ap.add_argument("--jobs", type=int, default=min(os.cpu_count() or 1, 8))
     ap.add_argument("--markdown", action="store_true")
     ap.add_argument("--fig", default=None, help="write the Fig.-1 plot for --fig-seed to this path")
@@ -243,8 +314,9 @@ def main(argv=None) -> int:
     search = None if a.search == "none" else a.search
     configs = [
         Config(method=m, prior=p, optimizer=a.optimizer, search=search, burn_in=a.burn_in, day2=a.day2,
-               theta_true=tuple(a.theta), u_star=a.u_star, phase_hours=a.phase_hours, missing=a.missing)
-        for m, p in itertools.product(a.method, a.prior)
+               theta_true=tuple(a.theta), u_star=a.u_star, phase_hours=a.phase_hours, missing=a.missing,
+               noise=nz, R_true=a.R, round_to=a.round)
+        for nz, m, p in itertools.product(a.noise, a.method, a.prior)
     ]
     tasks = [(c, s) for c in configs for s in seeds]
     _single_threaded_blas()
@@ -257,14 +329,18 @@ def main(argv=None) -> int:
     else:
         rows = [run_one(t) for t in tasks]
     wall = time.perf_counter() - t_start
-    results = []
+    results, noise_results = [], []
     for i, c in enumerate(configs):
         part = rows[i * len(seeds) : (i + 1) * len(seeds)]
         results.append((c, summarise(part)))
+        noise_results.append((c, results[-1][1], summarise_noise(part, a.R)))
+    show_noise = a.noise != ["known"] or a.R != R_PAPER or a.round is not None
     cmd = "python -m aqf.experiments.table2 " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.markdown:
         print(f"`{cmd}`  (wall {wall:.0f} s, {a.jobs} processes)\n")
         print(markdown_tables(results))
+        if show_noise:
+            print("\n" + noise_table(noise_results))
     else:
         print(f"{cmd}   (wall {wall:.0f} s, {a.jobs} processes; relative error |theta_hat - theta|/|theta|)")
         print(HEAD)
@@ -277,6 +353,8 @@ def main(argv=None) -> int:
                 f"{np.array2string(s['theta_sd'], precision=4)} ({np.array2string(s['theta_sd_robust'], precision=4)}) | "
                 f"{np.array2string(s['se_median'], precision=4)} | {np.array2string(s['coverage'], precision=2)}"
             )
+        if show_noise:
+            print("\n" + noise_table(noise_results))
     if a.save:
         np.savez(a.save, rows=np.array(rows, dtype=object), labels=np.array([c.label() for c in configs]))
     if a.fig:
