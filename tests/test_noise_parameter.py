@@ -22,6 +22,7 @@ the floor), log L <= 9e-14, dlog L <= 6e-11 (dlog L/dR at the floor); RTOL_EXTEN
 
 from __future__ import annotations
 
+import mpmath
 import numpy as np
 import pytest
 
@@ -167,3 +168,29 @@ def test_loglikelihood_R_gradient_vs_statsmodels_differences(problems):
         g = aqf.loglikelihood(pr, theta).gradient
         fd = richardson(lambda t: float(mod.loglike(t)), theta, 2, 1e-2 * theta[2])
         assert rel_err(g[2], fd) < RTOL_FD
+
+
+def _mp_condition(S, z):
+    """log mean(r^2 / B) and its gradient from the mpmath Kalman recursion."""
+    from reference.mp_kalman import mp_kalman
+
+    _, _, rs, Bs, drs, dBs = mp_kalman(S, z)
+    terms = [(r, B, dr, dB) for r, B, dr, dB in zip(rs, Bs, drs, dBs) if r is not None]
+    n = len(terms)
+    m = sum(r * r / B for r, B, _, _ in terms) / n
+    dm = [sum(2 * r * dr[i] / B - r * r * dB[i] / (B * B) for r, B, dr, dB in terms) / n for i in range(S.p)]
+    return float(mpmath.log(m)), np.array([float(g / m) for g in dm])
+
+
+@pytest.mark.parametrize("kind,theta", CASES[1:5], ids=IDS[1:5])
+def test_innovation_condition_vs_mpmath(problems, kind, theta, path):
+    """The innovation-variance condition that the AQF with R estimated adds to its residuals."""
+    from aqf.functional import innovation_condition, run_filter
+
+    pr = problems[kind]
+    _, run = run_filter(pr, np.array(theta))
+    c = innovation_condition(run)
+    ce, ge = _mp_condition(mp_drcm4_system(pr.model, theta, dps=MP_DPS), pr.z[:, 0])
+    assert abs(c.value - ce) <= RTOL_EXTENDED * max(abs(ce), 1.0)
+    assert np.all(np.abs(c.gradient - ge) / np.abs(ge) < RTOL_EXTENDED), (c.gradient, ge)
+    assert abs(np.nanmean(c.terms)) < 1e-12  # the per-sample terms have mean 0 by construction
