@@ -521,6 +521,19 @@ def _filter_kernel_4112(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _filter_kernel_4113(
+    Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+    z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
+):
+    """n = 4, m = 1, q = 1, p = 3 with sensitivities (the 4dDRCM with R estimated): constant sizes."""
+    return _filter_core(
+        4, 1, 1, 3,
+        Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+        z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
+    )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _filter_kernel_411(
     Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
     z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
@@ -577,8 +590,8 @@ def ud_filter_fast(system, z, *, sensitivities: bool = True) -> UDFilterRun:
         _f64(S.Phi), _f64(S.Gamma), _f64(S.H), _f64(S.Q), _f64(S.R), _f64(S.x0bar), _f64(S.Pi0),
         _f64(S.dPhi), _f64(S.dGamma), _f64(S.dH), _f64(S.dQ), _f64(S.dR), _f64(S.dx0bar), _f64(S.dPi0),
     )
-    if n == 4 and m == 1 and q == 1 and (p == 2 or not sens):
-        kern = _filter_kernel_4112 if sens else _filter_kernel_411
+    if n == 4 and m == 1 and q == 1 and (p in (2, 3) or not sens):
+        kern = (_filter_kernel_4112 if p == 2 else _filter_kernel_4113) if sens else _filter_kernel_411
         status = kern(*mats, z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)
     else:
         status = _filter_kernel(*mats, z, sens, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)

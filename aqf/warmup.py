@@ -38,6 +38,9 @@ def warmup(all_sizes: bool = False) -> float:
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))
         window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
+    # the same with the measurement noise as a third parameter (its own constant-size kernel)
+    noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
+    ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)
     if all_sizes:
         from .lqg import LqgSystem
 
