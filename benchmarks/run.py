@@ -253,6 +253,19 @@ def main(argv=None) -> int:
     numbers["aqf_fit_evaluations"] = fit.n_evaluations
     numbers["sm_fit_theta"] = np.asarray(res_sm.params).tolist()
 
+    # 3c. R estimated (theta = (lambda, sigma, R)) vs R known, the same series and method
+    noisy = aqf.Drcm4(R="estimate")
+    known = aqf.Drcm4()
+    for method, label in (("aqf", "3c. AQF fit, R estimated vs R known"), ("mle", "3d. MLE fit, R estimated vs R known")):
+        f_est, f_known = aqf.identify(noisy, z, method=method), aqf.identify(known, z, method=method)
+        t_est = best_time(lambda: aqf.identify(noisy, z, method=method), min_time=min_time, repeats=repeats)
+        t_known = best_time(lambda: aqf.identify(known, z, method=method), min_time=min_time, repeats=repeats)
+        rows.append((
+            label, t_est, t_known, 2.0,
+            f"prior 'auto'; passes {f_est.n_evaluations} vs {f_known.n_evaluations}; R_hat = {f_est.theta[2]:.4g}",
+        ))
+        numbers[f"{method}_R_estimated_vs_known"] = t_est / t_known
+
     # reference: the numpy implementation of the same AQF value + gradient
     with backend.use_reference():
         t_numpy = best_time(lambda: aqf.aqf_value_and_gradient(problem, theta), min_time=min_time, repeats=2)
