@@ -5,7 +5,7 @@ A fit can converge and still be untrustworthy: the model does not describe the d
 bound, or the series is too short for some of what is reported. Each function here looks
 at plain numbers and returns the warnings they imply; :func:`aqf.identify` collects them
 in ``FitResult.warnings`` and the service copies them into the result document. A warning
-does not make a fit fail.
+does not make a fit fail (docs/method.md, section 10.2).
 
 Codes (stable; the service and the CLI print them as they are):
 

@@ -316,7 +316,7 @@ class InnovationCondition(NamedTuple):
 
 
 def innovation_condition(run: UDFilterRun) -> InnovationCondition:
-    """log mean(r^2 / B) and its gradient from one filter pass (docs/method.md, section 10).
+    """log mean(r^2 / B) and its gradient from one filter pass (docs/method.md, section 10.1).
 
     With b = (U_B D_B)^-1 r the whitened innovation components are independent with
     variances D_B, so r^T B^-1 r = sum D_B b^2 and the mean is over the measured

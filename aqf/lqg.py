@@ -132,7 +132,7 @@ class ParametrisedModel(Protocol):
 
     noise_parameter: int | None
     """Index in theta of the measurement-noise variance R when theta includes it, or None.
-    The AQF does not see the absolute scale of the noise (docs/method.md, section 10), so
+    The AQF does not see the absolute scale of the noise (docs/method.md, section 10.1), so
     :mod:`aqf.objective` adds the innovation-variance condition to its residuals then."""
 
     @property

@@ -58,7 +58,7 @@ class Drcm4:
     R : float or "estimate"
         Measurement noise variance (C^2), 0.125^2 in the paper; "estimate" makes it the
         third parameter, theta = [lambda, sigma, R]. Then the AQF identifies the gain and
-        the innovation-variance condition the scale (docs/method.md, section 10), and R
+        the innovation-variance condition the scale (docs/method.md, section 10.1), and R
         is bounded below by the resolution of the data (:func:`aqf.quantisation.noise_floor`).
     Q : float
         Variance of the driving noise w (1 in the paper; sigma carries the scale).
