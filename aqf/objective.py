@@ -4,9 +4,10 @@ One full pass of the adaptive UD filter (Algorithm 2) at theta gives the value, 
 gradient and, for the AQF, the window residuals with their Jacobian (eq. 15, 21), or, for
 the likelihood, the expected information. When theta includes the measurement noise R
 (``model.noise_parameter``), the AQF's residual vector ends with one more entry, the
-innovation-variance condition w log mean(r^2 / B) (:data:`CONDITION_WEIGHT`): the AQF
-fixes the filter's gain and this entry the scale (docs/method.md, section 10.1). :class:`Objective` memoises the last full pass
-as an :class:`Evaluation` (the optimizers ask for value, gradient and curvature at the same
+innovation-variance condition w log mean(r^2 / B) (:data:`aqf.functional.CONDITION_WEIGHT`):
+the AQF fixes the filter's gain and this entry the scale (docs/method.md, section 10.1).
+
+:class:`Objective` memoises the last full pass as an :class:`Evaluation` (the optimizers ask for value, gradient and curvature at the same
 u in turn) and counts every pass it makes, value-only passes included, so that
 ``FitResult.n_evaluations`` is the true cost of a fit.
 
