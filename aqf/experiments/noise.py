@@ -41,6 +41,7 @@ import time
 
 import numpy as np
 
+from ..quantisation import R_MIN
 from .table2 import N_DAY, THETA0, U_STAR, _single_threaded_blas
 
 SCENARIOS = {
@@ -50,66 +51,25 @@ SCENARIOS = {
     "mixed": {"theta": (0.02, 0.25), "R": 0.125**2, "round": None},
 }
 FORMULATIONS = ("known", "known-mle", "mle3", "aqf3", "ratio", "ratio2", "profile", "aqf3c", "aqf3c-grid")
-#: lower bound of R in the search (C^2): far below any thermometer's resolution
-R_MIN = 1e-8
 
 
-@dataclasses.dataclass(frozen=True)
-class _FreeNoise:
-    """The 4dDRCM with R appended to theta (dR/dR = 1), for this measurement."""
+def _aqf_alone_model():
+    """``aqf.Drcm4(R="estimate")`` without the innovation condition in its AQF objective."""
+    import aqf
 
-    base: object
+    @dataclasses.dataclass(frozen=True)
+    class AqfAlone(aqf.Drcm4):
+        @property
+        def noise_parameter(self):
+            return None
 
-    @property
-    def param_names(self):
-        return ("lambda", "sigma", "R")
-
-    observability_indices = (4,)
-
-    def system(self, theta):
-        from ..lqg import LqgSystem
-
-        theta = np.asarray(theta, dtype=float)
-        S = self.base.system(theta[:2])
-        pad = lambda a: np.concatenate([a, np.zeros((1,) + a.shape[1:])])  # noqa: E731
-        dR = np.zeros((3, 1, 1))
-        dR[2, 0, 0] = 1.0
-        return LqgSystem(
-            S.Phi, S.Gamma, S.H, S.Q, np.array([[theta[2]]]), S.x0bar, S.Pi0,
-            pad(S.dPhi), pad(S.dGamma), pad(S.dH), pad(S.dQ), dR, pad(S.dx0bar), pad(S.dPi0),
-        )  # fmt: skip
-
-    def resolve_prior(self, z):
-        return _FreeNoise(self.base.resolve_prior(z))
-
-    def likelihood_prior(self, z):
-        return _FreeNoise(self.base.likelihood_prior(z))
-
-    def default_bounds(self):
-        return np.vstack([self.base.default_bounds(), [[R_MIN, 1.0]]])
-
-    def check_domain(self, theta, field="theta"):
-        self.base.check_domain(np.asarray(theta)[:2], field)
-
-    def min_samples(self):
-        return self.base.min_samples()
-
-    def search_candidates(self, z):
-        R0 = moment_noise(z, self.base.tau, self.base.period)
-        base = dataclasses.replace(self.base, R=R0).search_candidates(z)
-        cands = [np.r_[row, R0 * f] for row in base for f in (0.25, 1.0, 4.0)]
-        return np.array(cands)
+    return AqfAlone(R="estimate", R_floor=R_MIN)
 
 
-def moment_noise(z: np.ndarray, tau: float, period: float) -> float:
-    """A moment estimate of R: the cosinor residual's variance minus the AR(1) part
-    extrapolated to lag 0 (c(0) = sigma^2 + R, c(k) = sigma^2 d^k for k >= 1)."""
-    from ..prior import cosinor_fit, moment_theta
+def moment_noise(z, tau: float, period: float) -> float:
+    from ..models.prior import moment_noise as moment
 
-    z = np.asarray(z, dtype=float).reshape(-1)
-    _, _, resid_var = cosinor_fit(z, tau, period)
-    sig = moment_theta(z, tau=tau, period=period, R=0.0)[1]
-    return float(max(resid_var - sig**2, 0.05 * resid_var, R_MIN))
+    return max(moment(np.asarray(z, dtype=float).reshape(-1), tau=tau, period=period), R_MIN)
 
 
 def simulate_case(scenario: str, seed: int):
@@ -198,7 +158,7 @@ def fit_aqf3c(z1, tau, period, weight: float, start: str = "fit"):
     from ..functional import prepare, residuals_from_run, run_filter
 
     R0 = moment_noise(z1, tau, period)
-    problem = prepare(_FreeNoise(aqf.Drcm4()), z1)
+    problem = prepare(_aqf_alone_model(), z1)
     if start == "fit":  # the AQF minimiser at R0, scaled by mean(r^2/B)
         start_model, start_fit = _aqf_at_R(z1, R0, scale_fallback=False)
         c = _innovation_ratio(aqf.prepare(start_model, z1), start_fit.theta)
@@ -208,7 +168,7 @@ def fit_aqf3c(z1, tau, period, weight: float, start: str = "fit"):
         from ..functional import aqf_value
 
         cands = problem.model.search_candidates(z1)
-        cands = cands[np.isclose(cands[:, 2], R0)]
+        cands = cands[np.isclose(cands[:, 2], cands[0, 2])]  # those at the moment estimate R0
         values = [aqf_value(problem, c) for c in cands]
         best = cands[int(np.argmin(values))]
         c = _innovation_ratio(problem, best)
@@ -252,10 +212,11 @@ def run_one(args) -> dict:
         method = "aqf" if formulation == "known" else "mle"
         fit = aqf.identify(aqf.Drcm4(R=sc["R"]), z1, THETA0, method=method)
         theta, nfev = np.r_[fit.theta, sc["R"]], fit.n_evaluations
-    elif formulation in ("mle3", "aqf3"):
-        method = "mle" if formulation == "mle3" else "aqf"
-        R0 = moment_noise(z1, tau, period)
-        fit = aqf.identify(_FreeNoise(aqf.Drcm4()), z1, (1e-4, 1e-4, R0), method=method, scale_fallback=False)
+    elif formulation == "mle3":
+        fit = aqf.identify(aqf.Drcm4(R="estimate", R_floor=R_MIN), z1, method="mle")
+        theta, nfev = fit.theta, fit.n_evaluations
+    elif formulation == "aqf3":
+        fit = aqf.identify(_aqf_alone_model(), z1, scale_fallback=False)
         theta, nfev = fit.theta, fit.n_evaluations
     elif formulation in ("ratio", "ratio2"):
         theta, nfev = fit_ratio(z1, tau, period, iterations=1 if formulation == "ratio" else 2)
