@@ -61,7 +61,7 @@ def _chunks(items: list, size: int) -> list[list]:
 def identify_many(
     model,
     series: Iterable[Sequence[float]],
-    theta0=(1e-4, 1e-4),
+    theta0=None,
     *,
     method: Literal["aqf", "mle"] = "aqf",
     n_jobs: int | None = None,
@@ -76,8 +76,10 @@ def identify_many(
     Parameters
     ----------
     model : ParametrisedModel, e.g. :class:`aqf.Drcm4`; its prior is resolved per series.
-    series : iterable of (N,) array_like, NaN for missing samples (lengths may differ).
-    theta0, method, **identify_kwargs : passed to :func:`aqf.identify` for every series.
+    series : iterable of (N,) array_like, NaN for missing samples (lengths may differ), or
+        pandas Series with a DatetimeIndex (see :func:`aqf.identify`).
+    theta0, method, **identify_kwargs : passed to :func:`aqf.identify` for every series
+        (theta0 None: ``model.default_theta0()``; ``tz=`` for naive timestamps).
     n_jobs : worker processes; default ``os.cpu_count()``. 1 (or a single series) fits in
         this process.
     chunksize : series per task; default about len(series) / (4 n_jobs), at least 1.

@@ -28,6 +28,7 @@ from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
 from .days import DayRow, day_rows
 from .smoother import linear_functional_variance, ud_rts_smoother
+from .timestamps import on_model_grid
 from .udfilter import UDFilterRun
 
 __all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
@@ -141,19 +142,23 @@ def estimate(
         the purpose "estimate" (for the 4dDRCM "auto" prior: the cosinor mean with a
         diffuse covariance, so that the reported daily-mean std is not overconfident).
     theta : (p,) parameters, e.g. [lambda, sigma].
-    z : (N,) measurements, NaN for missing samples.
-    start : time of z[0], to express the acrophase as a clock time.
+    z : (N,) measurements, NaN for missing samples; or a pandas Series with a
+        DatetimeIndex, put on the model's grid by :func:`aqf.timestamps.on_model_grid`.
+    start : time of z[0], to express the acrophase as a clock time; default the first
+        slot of a timestamped ``z``.
     smooth : also run the fixed-interval smoother on the same pass (the RTS smoother in UD
         factors, :func:`aqf.smoother.ud_rts_smoother`) and fill the ``smoothed_*`` fields.
     tau : sampling interval in minutes; with ``smooth`` and ``start`` it places the samples
         on the calendar for the per-day rows (``days``, :func:`aqf.days.day_rows`).
     tz : IANA zone (e.g. "Europe/Berlin") of the local days; default the UTC offset of
-        ``start``.
+        ``start``. Also the zone of naive timestamps of a timestamped ``z``.
 
     Returns
     -------
     Estimate
     """
+    z, first = on_model_grid(model, z, tz=tz)
+    start = first if start is None else start
     problem = prepare(model, z, purpose="estimate")
     theta = check_theta(theta, len(problem.model.param_names))
     system, run = run_filter(problem, theta, sensitivities=False)

@@ -69,6 +69,7 @@ from .fitwarnings import (
 from .functional import Problem, prepare
 from .lqg import ParametrisedModel, Purpose
 from .quantisation import R_MIN, data_resolution
+from .timestamps import on_model_grid
 from .objective import Objective
 from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome
 from .options import METHODS, OPTIMIZERS, FitOptions, check_fit_options
@@ -148,13 +149,16 @@ def identify(
     tol: float = 1e-10,
     callback: Callable[[np.ndarray, float], None] | None = None,
     scale_fallback: bool = True,
+    tz=None,
 ) -> FitResult:
     """Identify theta from the series z (Algorithm 3).
 
     Parameters
     ----------
     model : ParametrisedModel, e.g. :class:`aqf.Drcm4`; its prior is resolved on ``z``.
-    z : (N,) array_like, NaN for missing samples.
+    z : (N,) array_like, NaN for missing samples; or a pandas Series with a DatetimeIndex,
+        put on the model's grid by :func:`aqf.timestamps.on_model_grid` (missing slots NaN,
+        the index's interval must equal ``model.tau``).
     theta0 : (p,) start, inside ``bounds``; default ``model.default_theta0()`` (the
         paper's (1e-4, 1e-4) for the 4dDRCM).
     method : "aqf" (minimise eq. 17) or "mle" (maximise the prediction-error likelihood).
@@ -173,6 +177,7 @@ def identify(
         (1.96 SE >= estimate, the AQF's sandwich SE), fix it by the
         innovation-variance condition mean(r^2 / B) = 1 and re-minimise the AQF over the
         other parameters (``FitResult.scale_calibrated``; message says so).
+    tz : zone of naive timestamps of a timestamped ``z`` (an IANA name or a tzinfo).
 
     With R estimated (``aqf.Drcm4(R="estimate")``), the default bounds and theta0 come
     from the model resolved on ``z``: the lower bound of R is the floor that the data's
@@ -194,6 +199,7 @@ def identify(
         )  # fmt: skip
 
     opts = options(model)
+    z, _ = on_model_grid(model, z, tz=tz)
     problem = prepare(model, z, purpose=_PURPOSE[opts.method])
     if bounds is None or theta0 is None:  # the series may narrow the defaults (the floor of R)
         opts = options(problem.model)
