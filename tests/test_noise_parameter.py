@@ -52,11 +52,11 @@ CASES = [
 IDS = ["paper-theta0", "paper-true", "paper-fast", "probe-true", "probe-floor", "probe-Rpaper"]
 
 
-@pytest.fixture(params=["kernels", "numpy"])
-def path(request, monkeypatch):
-    """The compiled kernels (default) and the numpy reference (aqf.functional._USE_KERNELS)."""
-    monkeypatch.setattr(aqf.functional, "_USE_KERNELS", request.param == "kernels", raising=False)
-    return request.param
+@pytest.fixture(params=["kernels", "reference"])
+def path(request):
+    """The compiled kernels (default) and the numpy reference (aqf.backend.use_backend)."""
+    with aqf.backend.use_backend(request.param):
+        yield request.param
 
 
 def _day(kind: str) -> np.ndarray:

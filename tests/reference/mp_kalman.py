@@ -96,8 +96,8 @@ class MpSystem:
 
 
 def mp_drcm4_system(model, theta, *, dps: int = 50) -> MpSystem:
-    """The 4dDRCM of eq. 3-5 (docs/method.md section 2) at theta in mpmath: theta = (lambda, sigma), or
-    (lambda, sigma, R) when the measurement noise variance is a parameter (dR/dR = 1).
+    """The 4dDRCM of eq. 3-5 (docs/method.md section 2) in mpmath at theta = (lambda, sigma),
+    or (lambda, sigma, R) when the measurement noise variance is a parameter (dR/dR = 1).
 
     ``model`` is an :class:`aqf.Drcm4` whose prior has been resolved (explicit x0bar and
     Pi0 in original coordinates); only its scalar settings and those two arrays are read
