@@ -42,7 +42,7 @@ import time
 import numpy as np
 
 from ..quantisation import R_MIN
-from .table2 import N_DAY, THETA0, U_STAR, _single_threaded_blas
+from .table2 import N_DAY, THETA0, U_STAR, run_tasks
 
 SCENARIOS = {
     "table1": {"theta": (0.01, 0.3), "R": 0.125**2, "round": None},
@@ -294,15 +294,8 @@ def main(argv=None) -> int:
     seeds = range(a.first_seed, a.first_seed + a.replications)
     keys = [(sc, f) for sc in a.scenario for f in a.formulation]
     tasks = [(sc, f, s, a.weight) for sc, f in keys for s in seeds]
-    _single_threaded_blas()
     t0 = time.perf_counter()
-    if a.jobs > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("fork").Pool(a.jobs, initializer=_single_threaded_blas) as pool:
-            rows = pool.map(run_one, tasks, chunksize=1)
-    else:
-        rows = [run_one(t) for t in tasks]
+    rows = run_tasks(run_one, tasks, a.jobs)
     print(f"`{cmd}`  (wall {time.perf_counter() - t0:.0f} s, {a.jobs} processes)\n")
     print("| scenario | formulation | n | median theta err | p90 | median R err | p90 R err | "
           "median (lambda, sigma, R) | LB p > 0.05 | ms/fit | passes |")

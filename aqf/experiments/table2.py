@@ -106,6 +106,17 @@ def _single_threaded_blas() -> None:
         pass
 
 
+def run_tasks(fn, tasks: list, jobs: int) -> list:
+    """``[fn(t) for t in tasks]``, in ``jobs`` forked processes with single-threaded BLAS."""
+    _single_threaded_blas()
+    if jobs <= 1:
+        return [fn(t) for t in tasks]
+    import multiprocessing as mp
+
+    with mp.get_context("fork").Pool(jobs, initializer=_single_threaded_blas) as pool:
+        return pool.map(fn, tasks, chunksize=1)
+
+
 def run_one(args) -> dict:
     """One replication: identify on day 1, estimate on day 2."""
     import aqf
@@ -319,15 +330,8 @@ def main(argv=None) -> int:
         for nz, m, p in itertools.product(a.noise, a.method, a.prior)
     ]
     tasks = [(c, s) for c in configs for s in seeds]
-    _single_threaded_blas()
     t_start = time.perf_counter()
-    if a.jobs > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("fork").Pool(a.jobs, initializer=_single_threaded_blas) as pool:
-            rows = pool.map(run_one, tasks, chunksize=1)
-    else:
-        rows = [run_one(t) for t in tasks]
+    rows = run_tasks(run_one, tasks, a.jobs)
     wall = time.perf_counter() - t_start
     results, noise_results = [], []
     for i, c in enumerate(configs):
