@@ -28,6 +28,7 @@ from .functional import (
     min_samples,
     prepare,
 )
+from .fitwarnings import FitWarning
 from .identify import FitResult, identify
 from .options import FitOptions, check_fit_options
 from .kalman import kalman_predictor
@@ -54,6 +55,7 @@ __all__ = [
     "StateReadout",
     "Rhythm",
     "FitResult",
+    "FitWarning",
     "identify",
     "check_fit_options",
     "FitOptions",
