@@ -147,6 +147,11 @@ class Drcm:
         return self.base.scale_parameter
 
     @property
+    def noise_parameter(self) -> int | None:
+        """R's index when the base 4dDRCM estimates it (before a drift parameter)."""
+        return self.base.noise_parameter
+
+    @property
     def observability_indices(self) -> tuple[int, ...]:
         return (self.n,)
 
