@@ -36,7 +36,7 @@ from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout
 from ..ud import ud_factor
 from .drcm4 import Drcm4
-from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, search_candidates
+from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
 __all__ = ["Drcm", "DAY_MINUTES"]
 
@@ -290,8 +290,13 @@ class Drcm:
         else:
             z = np.asarray(z, dtype=float)
             z1 = z[:, 0] if z.ndim == 2 else z
-            cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.base.R, harmonics=self.harmonics)
             b = self.base.default_bounds()
+            if self.base.estimates_noise:  # every candidate at the data's moment estimate of R
+                R0 = float(np.clip(moment_noise(z1, tau=self.tau, period=self.period), b[2, 0], b[2, 1]))
+                cand = search_candidates(z1, tau=self.tau, period=self.period, R=R0, harmonics=self.harmonics)
+                cand = np.column_stack([cand, np.full(len(cand), R0)])
+            else:
+                cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.base.R, harmonics=self.harmonics)
             cand = np.clip(cand, b[:, 0], b[:, 1])
         if self.drift:
             cand = np.vstack([np.column_stack([cand, np.full(len(cand), v)]) for v in (1e-3, 0.1)])
