@@ -15,7 +15,9 @@ from typing import Any, Literal, get_args, get_origin
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from . import logs
     from .main import create_app
+    from .serving import protocol_with_header_timeout
     from .settings import get_settings
 
     from pydantic import ValidationError
@@ -25,9 +27,87 @@ def _serve(args: argparse.Namespace) -> int:
     except ValidationError as e:
         sys.stderr.write(f"aqf serve: bad AQF_* settings:\n{e}\n")
         return 2
-    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logs.configure(args.log_level)
+    refusal = serve_refusal(settings, args.host)
+    if refusal is not None:
+        logging.getLogger("app").error("refusing to start: %s", refusal)
+        return 2
+    if settings.auth == "disabled":
+        logging.getLogger("app").warning("AQF_AUTH=disabled: every request is the tenant 'local', no key is "
+                                         "asked for (allowed on the loopback address %s only)", args.host)
     app = create_app(settings)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log,
+                log_config=logs.log_config(args.log_level),
+                http=protocol_with_header_timeout(settings.header_timeout_seconds))
+    return 0
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def serve_refusal(settings: Any, host: str) -> str | None:
+    """Why ``aqf serve`` must not start on ``host`` with ``settings``, or None.
+
+    Without keys the service answers anyone who can reach it: that is allowed on a loopback
+    address only. On any other address at least one active key must exist.
+    """
+    if settings.auth == "disabled":
+        if not is_loopback(host):
+            return f"AQF_AUTH=disabled is allowed on a loopback address only, not on {host}"
+        return None
+    if is_loopback(host):
+        return None
+    from .store import make_store
+
+    store = make_store(settings.database_url)
+    try:
+        store.initialize()
+        if store.count_active_api_keys() == 0:
+            return (f"no active API key: binding {host} needs one (aqf keys create --name NAME), "
+                    "or bind 127.0.0.1 with AQF_AUTH=disabled")
+    finally:
+        store.dispose()
+    return None
+
+
+def _keys(args: argparse.Namespace) -> int:
+    """``aqf keys create|list|revoke``: the API keys in the store of ``AQF_DATABASE_URL``."""
+    from .domain.keys import create_key, find_key
+    from .settings import get_settings
+    from .store import make_store
+
+    store = make_store(get_settings().database_url)
+    store.initialize()
+    try:
+        if args.keys_command == "create":
+            try:
+                record, key = create_key(store, name=args.name, tenant=args.tenant)
+            except ValueError as e:
+                sys.stderr.write(f"aqf keys create: {e}\n")
+                return 2
+            sys.stderr.write(f"key {record['id']} of tenant {record['tenant']!r}; it is shown only now:\n")
+            sys.stdout.write(key + "\n")
+        elif args.keys_command == "list":
+            for k in store.list_api_keys():
+                state = "active" if k["revoked_at"] is None else f"revoked {k['revoked_at'].isoformat()}"
+                sys.stdout.write(f"{k['id']}\t{k['name']}\t{k['tenant']}\t{k['created_at'].isoformat()}\t{state}\n")
+        else:
+            found = find_key(store, args.key)
+            if len(found) != 1:
+                sys.stderr.write(f"aqf keys revoke: {len(found)} active keys match {args.key!r}; give the key id\n")
+                return 2
+            store.revoke_api_key(found[0]["id"])
+            sys.stderr.write(f"key {found[0]['id']} ({found[0]['name']}) revoked\n")
+    finally:
+        store.dispose()
     return 0
 
 
@@ -190,6 +270,15 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--out", metavar="DIR", help="write one JSON and one SVG plot per subject and summary.csv "
                                                 "(as aqf submit --out), with progress on stderr")
     f.set_defaults(func=_fit)
+    k = sub.add_parser("keys", help="API keys (in the store of AQF_DATABASE_URL)")
+    ks = k.add_subparsers(dest="keys_command", required=True)
+    kc = ks.add_parser("create", help="make a key and print it once (only its hash is stored)")
+    kc.add_argument("--name", required=True, help="a name for the key (letters, digits, . _ -)")
+    kc.add_argument("--tenant", help="the tenant whose data the key reaches (default: the name)")
+    ks.add_parser("list", help="id, name, tenant, created, state of every key (never the key)")
+    kr = ks.add_parser("revoke", help="revoke a key at once")
+    kr.add_argument("key", metavar="ID_OR_NAME")
+    k.set_defaults(func=_keys)
     m = sub.add_parser("simulate", help="write a synthetic multi-subject CSV to stdout (demo data)")
     m.add_argument("--subjects", type=int, default=1)
     m.add_argument("--days", type=float, default=1.0)

@@ -51,12 +51,14 @@ class ProblemError(Exception):
 def _default_type(status: int) -> str:
     return {
         400: TYPE_BASE + "bad-request",
+        401: TYPE_BASE + "unauthorized",
         404: TYPE_BASE + "not-found",
         405: TYPE_BASE + "method-not-allowed",
         409: TYPE_BASE + "conflict",
         413: TYPE_BASE + "payload-too-large",
         415: TYPE_BASE + "unsupported-media-type",
         422: TYPE_BASE + "validation-error",
+        429: TYPE_BASE + "quota-exceeded",
     }.get(status, "about:blank")
 
 

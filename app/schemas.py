@@ -5,7 +5,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, PositiveFloat
+import re
+
+from pydantic import AwareDatetime, BaseModel, BeforeValidator, ConfigDict, Field
 
 from .store.base import JobStatus
 
@@ -14,7 +16,40 @@ SUBJECT_ID_MAX_LENGTH = 200
 
 # A measurement: a JSON number (never a string), finite; null marks a missing sample.
 Measurement = Annotated[float | None, Field(strict=True, allow_inf_nan=False)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+# strict: a JSON true is not the number 1
+FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+#: The shortest and longest sampling interval, tau or period (minutes): 60 ms, and about 19 years.
+MIN_MINUTES, MAX_MINUTES = 1e-3, 1e7
+Minutes = Annotated[float, Field(strict=True, ge=MIN_MINUTES, le=MAX_MINUTES, allow_inf_nan=False)]
+
+#: Text a person typed (names, subject ids): no control characters (PostgreSQL refuses NUL in text).
+TEXT_PATTERN = r"^[^\x00-\x1f\x7f]*$"
+Text200 = Annotated[str, Field(max_length=200, pattern=TEXT_PATTERN)]
+#: The id of a stored record as a request may spell it.
+ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+RecordId = Annotated[str, Field(min_length=1, max_length=64, pattern=ID_PATTERN)]
+
+#: RFC 3339 section 5.6 date-time: extended format, a ``T`` separator, seconds and an offset are required.
+RFC3339 = re.compile(r"\d{4}-\d{2}-\d{2}[Tt]\d{2}:\d{2}:\d{2}(\.\d+)?([Zz]|[+-]\d{2}:\d{2})")
+RFC3339_REASON = "not an RFC 3339 date-time (YYYY-MM-DDThh:mm:ss[.fraction] and Z or +hh:mm)"
+
+
+def has_control_characters(text: str) -> bool:
+    return re.search(r"[\x00-\x1f\x7f]", text) is not None
+
+
+def _rfc3339_text(value: Any) -> Any:
+    """Refuse what ISO 8601 allows but RFC 3339 does not (week and ordinal dates, basic format, a space),
+    and numbers (pydantic would read them as Unix times)."""
+    if isinstance(value, datetime):
+        return value
+    if not isinstance(value, str) or not RFC3339.fullmatch(value.strip()):
+        raise ValueError(RFC3339_REASON)
+    return value
+
+
+Rfc3339Time = Annotated[AwareDatetime, BeforeValidator(_rfc3339_text)]
 
 
 class _In(BaseModel):
@@ -40,31 +75,59 @@ class ProblemPublic(BaseModel):
 
 # ----------------------------------------------------------------------------- series
 class Sample(_In):
-    time: AwareDatetime = Field(description="RFC 3339 time with offset")
+    time: Rfc3339Time = Field(description="RFC 3339 time with offset")
     value: Measurement = Field(description="temperature in `unit`; null = missing")
 
 
-class SeriesCreate(_In):
-    """One series: regular `values` from `start` every `interval_minutes`, or timestamped `samples`."""
+def _measurements(lo: float, hi: float) -> dict[str, Any]:
+    return {"anyOf": [{"type": "number", "minimum": lo, "maximum": hi}, {"type": "null"}]}
 
-    subject_id: str | None = Field(default=None, max_length=SUBJECT_ID_MAX_LENGTH)
-    unit: str = Field(max_length=40, description="UCUM unit of the values: Cel or [degF] (or a synonym: C, °C, "
-                                                 "degC, celsius, F, °F, degF)")
-    start: AwareDatetime | None = Field(default=None, description="RFC 3339 time of values[0]")
-    interval_minutes: PositiveFloat | None = Field(default=None, allow_inf_nan=False)
-    values: list[Measurement] | None = None
-    samples: list[Sample] | None = None
+
+#: The physiological range 25-45 Cel in each unit (the rule of app.domain.ingest, stated for clients).
+_RANGE = {"Cel": (25.0, 45.0), "[degF]": (77.0, 113.0)}
+_SERIES_RULES: dict[str, Any] = {
+    # exactly one form: values on a grid (with start and interval), or timestamped samples
+    # (a field given as null counts as absent)
+    "oneOf": [{"required": ["values", "start", "interval_minutes"],
+               "properties": {"values": {"type": "array"}, "start": {"type": "string"},
+                              "interval_minutes": {"type": "number"}, "samples": {"type": "null"}}},
+              {"required": ["samples"], "properties": {"samples": {"type": "array"}, "values": {"type": "null"}}}],
+    "allOf": [{"if": {"properties": {"unit": {"const": unit}}},
+               "then": {"properties": {"values": {"items": _measurements(lo, hi)},
+                                       "samples": {"items": {"properties": {"value": _measurements(lo, hi)}}}}}}
+              for unit, (lo, hi) in _RANGE.items()],
+}
+
+
+class SeriesCreate(_In):
+    """One series: regular `values` from `start` every `interval_minutes`, or timestamped `samples`.
+
+    At least one value must be a number (not null); the whole series spans at most
+    `AQF_MAX_SLOTS_PER_SERIES` grid slots and must lie in the years 1-9999.
+    """
+
+    subject_id: Text200 | None = None
+    unit: str = Field(max_length=40, pattern=TEXT_PATTERN,
+                      description="UCUM unit of the values: Cel or [degF] (or a synonym: C, °C, degC, celsius, F, °F, "
+                                  "degF)")
+    start: Rfc3339Time | None = Field(default=None, description="RFC 3339 time of values[0]")
+    interval_minutes: Minutes | None = None
+    values: list[Measurement] | None = Field(default=None, min_length=1,
+                                             json_schema_extra={"contains": {"type": "number"}})
+    samples: list[Sample] | None = Field(default=None, min_length=1,
+                                         json_schema_extra={"contains": {"properties": {"value": {"type": "number"}}}})
 
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={
+            **_SERIES_RULES,
             "examples": [
                 {
                     "subject_id": "S01",
                     "unit": "Cel",
                     "start": "2024-03-01T00:00:00+01:00",
                     "interval_minutes": 5,
-                    "values": [36.4, 36.5, None, 36.6],
+                    "values": [36.4, 36.5, None, 36.6, 36.6, 36.7, 36.7, 36.8, 36.8, 36.9],
                 }
             ]
         },
@@ -146,22 +209,24 @@ class BoundsIn(_In):
 class ModelConfigCreate(_In):
     """A named, reusable model configuration (see README for every field)."""
 
-    name: str | None = Field(default=None, max_length=200)
+    name: Text200 | None = None
     model: Literal["drcm4"] = "drcm4"
-    tau: PositiveFloat | None = Field(default=None, description="minutes; the series interval when absent")
-    period: PositiveFloat = Field(default=1440.0, description="circadian period, minutes")
-    R: PositiveFloat | None = Field(default=None, description="measurement noise variance, Cel^2")
-    noise_std: PositiveFloat | None = Field(default=None, description="measurement noise std, Cel (R = std^2)")
+    tau: Minutes | None = Field(default=None, description="minutes; the series interval when absent")
+    period: Minutes = Field(default=1440.0, description="circadian period, minutes")
+    R: PositiveFinite | None = Field(default=None, description="measurement noise variance, Cel^2")
+    noise_std: PositiveFinite | None = Field(default=None, description="measurement noise std, Cel (R = std^2)")
     prior: Literal["auto", "diffuse", "paper", "explicit"] = "auto"
     u_star: FiniteFloat | None = Field(default=None, description="daily mean of the 'paper' prior, Cel (36.0)")
-    x0bar: list[FiniteFloat] | None = Field(default=None, description="explicit prior mean (4)")
-    Pi0: list[list[FiniteFloat]] | None = Field(default=None, description="explicit prior covariance (4x4)")
+    x0bar: list[FiniteFloat] | None = Field(default=None, min_length=4, max_length=4,
+                                            description="explicit prior mean (4)")
+    Pi0: list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]] | None = Field(
+        default=None, min_length=4, max_length=4, description="explicit prior covariance (4x4)")
     theta0: ThetaIn | None = Field(default=None, description="start of the search; default lambda=1e-4, sigma=1e-4")
     bounds: BoundsIn | None = None
     method: Literal["aqf", "mle"] = "aqf"
     optimizer: Literal["least_squares", "scoring", "lbfgsb", "gradient"] | None = Field(
         default=None, description="least_squares (aqf default) or scoring (mle default); lbfgsb, gradient for both")
-    identification_window: str | None = Field(
+    identification_window: Text200 | None = Field(
         default=None, description='e.g. "first 24 h", "first 288 samples"; whole series when absent'
     )
     harmonics: int | Literal["auto"] = Field(
@@ -172,6 +237,19 @@ class ModelConfigCreate(_In):
         extra="forbid",
         populate_by_name=True,
         json_schema_extra={
+            # R or noise_std, not both; x0bar and Pi0 with prior "explicit" only (and required there);
+            # u_star with prior "paper" only
+            # (a field given as null counts as absent)
+            "not": {"required": ["R", "noise_std"],
+                    "properties": {"R": {"type": "number"}, "noise_std": {"type": "number"}}},
+            "allOf": [
+                {"if": {"properties": {"prior": {"const": "explicit"}}, "required": ["prior"]},
+                 "then": {"required": ["x0bar", "Pi0"],
+                          "properties": {"x0bar": {"type": "array"}, "Pi0": {"type": "array"}}},
+                 "else": {"properties": {"x0bar": {"type": "null"}, "Pi0": {"type": "null"}}}},
+                {"if": {"properties": {"prior": {"const": "paper"}}, "required": ["prior"]},
+                 "else": {"properties": {"u_star": {"type": "null"}}}},
+            ],
             "examples": [
                 {"name": "paper", "model": "drcm4", "prior": "auto", "method": "aqf",
                  "identification_window": "first 24 h"}
@@ -188,10 +266,19 @@ class ModelConfigPublic(BaseModel):
 
 
 # ----------------------------------------------------------------------------- jobs
+def _one_of(id_field: str, inline_field: str) -> dict[str, Any]:
+    """Exactly one of a stored record's id and an inline payload (null counts as absent)."""
+    return {"oneOf": [
+        {"required": [id_field], "properties": {id_field: {"type": "string"}, inline_field: {"type": "null"}}},
+        {"required": [inline_field], "properties": {inline_field: {"type": "object"}, id_field: {"type": "null"}}}]}
+
+
 class JobCreate(_In):
-    series_id: str | None = None
+    """One job: a stored series (`series_id`) or one given here (`series`), with a stored config or one given here."""
+
+    series_id: RecordId | None = None
     series: SeriesCreate | None = None
-    config_id: str | None = None
+    config_id: RecordId | None = None
     config: ModelConfigCreate | None = None
     callback_url: str | None = Field(default=None, max_length=2000,
                                      description="POSTed a signed job.finished event when the job has finished")
@@ -210,6 +297,9 @@ class WebhookPublic(BaseModel):
     url: str
     state: Literal["pending", "sending", "done"]
     attempts: list[WebhookAttempt]
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": [
+        _one_of("series_id", "series"), _one_of("config_id", "config")]})
 
 
 class JobLinks(BaseModel):

@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import os
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from .domain.specs import Quotas
 
 
 def _cpu_count() -> int:
@@ -46,6 +49,47 @@ class Settings(BaseSettings):
     webhook_max_attempts: int = Field(default=5, ge=1, le=20, description="Delivery attempts per callback")
     webhook_base_delay_seconds: float = Field(
         default=2.0, gt=0, description="Wait before the first retry; doubled before each next one (cap 300 s)")
+    max_slots_per_series: int = Field(
+        default=200_000, ge=1, description="Grid slots of one series at most (missing samples count)")
+    max_slots_per_sample: float = Field(
+        default=20.0, ge=1, allow_inf_nan=False,
+        description="Grid slots per observed sample at most (refuses a few samples spread over a fine grid)")
+
+    # who may call
+    auth: Literal["keys", "disabled"] = Field(
+        default="keys", description="'keys': every /v1 request needs `Authorization: Bearer <key>`; "
+                                    "'disabled': one tenant, no keys (only when binding a loopback address)")
+    allowed_hosts: list[str] = Field(
+        default=["127.0.0.1", "localhost", "::1"],
+        description="Host header values answered (port ignored; '*' = any); others get 400 (DNS rebinding)")
+    cors_origins: list[str] = Field(default=[], description="Origins allowed by CORS; empty = CORS off")
+
+    # quotas per tenant
+    quota_queued_jobs: int = Field(default=1000, ge=1, description="Queued jobs of one tenant at most")
+    quota_samples_per_series: int = Field(default=200_000, ge=1, description="Samples of one series at most")
+    quota_subjects_per_batch: int = Field(default=500, ge=1, description="Jobs of one batch at most")
+    quota_requests_per_minute: int = Field(default=600, ge=1, description="Requests of one tenant per minute "
+                                                                         "(per server process)")
+
+    idempotency_ttl_hours: float = Field(default=24.0, gt=0, allow_inf_nan=False,
+                                         description="How long an Idempotency-Key is remembered")
+    retention_days: float | None = Field(
+        default=None, gt=0, allow_inf_nan=False,
+        description="Series (and their jobs and results) older than this are deleted; unset = kept")
+    header_timeout_seconds: float = Field(
+        default=10.0, gt=0, allow_inf_nan=False,
+        description="A client must send the request headers within this time, or the connection is closed")
+
+    def quotas(self) -> "Quotas":
+        from .domain.specs import Quotas
+
+        return Quotas(queued_jobs=self.quota_queued_jobs, samples_per_series=self.quota_samples_per_series,
+                      subjects_per_batch=self.quota_subjects_per_batch, max_slots=self.max_slots_per_series,
+                      max_slots_per_sample=self.max_slots_per_sample)
+
+
+        return IngestRules(tolerance=self.sampling_tolerance, max_slots=self.max_slots_per_series,
+                           max_slots_per_sample=self.max_slots_per_sample)
 
 
 @lru_cache(maxsize=1)

@@ -92,6 +92,9 @@ class LiveServer:
         self.env = env
         self.proc: subprocess.Popen | None = None
         self.port = 0
+        self.key: str | None = None
+        if env.get("AQF_AUTH") != "disabled":
+            self.key = store_key(database_url)
 
     @property
     def url(self) -> str:
@@ -142,8 +145,10 @@ class LiveServer:
             pass
         self.proc = None
 
-    def client(self) -> httpx.Client:
-        return httpx.Client(base_url=self.url, timeout=30.0)
+    def client(self, key: str | None = None) -> httpx.Client:
+        key = key or self.key
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
+        return httpx.Client(base_url=self.url, timeout=30.0, headers=headers)
 
 
 def wait_job(client: httpx.Client, job_id: str, timeout: float = 90.0,
@@ -197,6 +202,28 @@ def app_client(tmp_path, app_null_executor):
     from app.main import create_app
     from app.settings import Settings
 
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'api.sqlite3'}", workers=1, max_body_bytes=200_000)
-    with TestClient(create_app(settings, executor=app_null_executor)) as c:
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'api.sqlite3'}", workers=1, max_body_bytes=200_000,
+                        quota_requests_per_minute=100_000)
+    with TestClient(create_app(settings, executor=app_null_executor), base_url="http://127.0.0.1") as c:
+        c.headers["Authorization"] = "Bearer " + new_key(c.app, "tenant-a")
         yield c
+
+
+def new_key(app, tenant: str) -> str:
+    """A new API key of ``tenant`` in the store of a running app (or a store)."""
+    from app.domain.keys import create_key
+
+    store = getattr(getattr(app, "state", None), "store", app)
+    return create_key(store, name=f"{tenant}-key", tenant=tenant)[1]
+
+
+def store_key(database_url: str, tenant: str = "tests") -> str:
+    """A new API key in the store at ``database_url`` (created if missing), for a server to start on."""
+    from app.store.sql import SqlStore
+
+    store = SqlStore(database_url)
+    try:
+        store.initialize()
+        return new_key(store, tenant)
+    finally:
+        store.dispose()

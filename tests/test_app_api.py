@@ -309,8 +309,8 @@ def test_bad_malformed_csv(app_client, text, field):
 
 def test_bad_malformed_json(app_client):
     assert_problem(post_json(app_client, "/v1/series", "{not json"), 400, "body")
-    assert_problem(post_json(app_client, "/v1/jobs", "{not json"), 422, "body")
-    assert_problem(post_json(app_client, "/v1/model-configs", "[1,"), 422, "body")
+    assert_problem(post_json(app_client, "/v1/jobs", "{not json"), 400, "body")
+    assert_problem(post_json(app_client, "/v1/model-configs", "[1,"), 400, "body")
 
 
 def test_bad_unsupported_media_type(app_client):

@@ -197,8 +197,21 @@ def test_restart_with_jobs_in_flight(tmp_path):
         second.stop()
 
 
-def test_readme_curl_flow_runs_as_written(app_live, tmp_path):
+@pytest.fixture(scope="module")
+def app_live_without_keys(tmp_path_factory):
+    """The embedded default as the README's quick start runs it: loopback, AQF_AUTH=disabled."""
+    d = tmp_path_factory.mktemp("live-nokeys")
+    server = LiveServer(f"sqlite:///{d / 'aqf.sqlite3'}", d / "server.log", workers=2, AQF_AUTH="disabled").start()
+    try:
+        with server.client() as c:
+            yield c
+    finally:
+        server.stop()
+
+
+def test_readme_curl_flow_runs_as_written(app_live_without_keys, tmp_path):
     """The README's curl flow, pasted into bash against the live server (only BASE changes)."""
+    app_live = app_live_without_keys
     import re
     import shutil
     import subprocess

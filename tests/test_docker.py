@@ -79,6 +79,7 @@ def image() -> Iterator[str]:
 class Container:
     name: str
     port: int
+    key: str
 
     @property
     def url(self) -> str:
@@ -114,10 +115,13 @@ def container(image) -> Iterator[Container]:
     docker("volume", "create", "--label", LABEL, volume)
     try:
         port = free_port()
+        # the image binds 0.0.0.0, so the service starts only with an API key in its store
+        key = docker("run", "--rm", "-v", f"{volume}:/data", image, "aqf", "keys", "create", "--name", "docker-test",
+                     timeout=COMMAND_TIMEOUT).stdout.strip()
         docker("run", "-d", "--name", name, "--label", LABEL, "-p", f"127.0.0.1:{port}:8000",
                "-v", f"{volume}:/data", "-e", "AQF_WORKERS=1", image)
         try:
-            yield Container(name, port)
+            yield Container(name, port, key)
         finally:
             docker("rm", "-f", "-v", name, check=False)
     finally:
@@ -149,7 +153,8 @@ def test_run_job_restart_and_find_it(container):
     assert docker("exec", container.name, "sh", "-c", "test ! -e /opt/aqf/bin/pip && test ! -e /src",
                   check=False).returncode == 0, "pip or the source tree is in the runtime image"
 
-    with httpx.Client(base_url=container.url, timeout=30.0) as client:
+    with httpx.Client(base_url=container.url, timeout=30.0,
+                      headers={"Authorization": f"Bearer {container.key}"}) as client:
         values = simulated(seed=7)
         r = client.post("/v1/series?unit=Cel", content=csv_text({"D01": values}), headers={"content-type": "text/csv"})
         assert r.status_code == 201, r.text
@@ -172,7 +177,8 @@ def test_run_job_restart_and_find_it(container):
 
     docker("restart", "--time", "20", container.name, timeout=COMMAND_TIMEOUT)
     print(f"healthy again after {container.wait_healthy():.1f} s")
-    with httpx.Client(base_url=container.url, timeout=30.0) as client:
+    with httpx.Client(base_url=container.url, timeout=30.0,
+                      headers={"Authorization": f"Bearer {container.key}"}) as client:
         again = client.get(f"/v1/jobs/{job_id}")
         assert again.status_code == 200, again.text
         assert again.json()["status"] == "succeeded"

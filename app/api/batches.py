@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Annotated, Any
 
@@ -13,10 +14,11 @@ from ..domain.ingest import CSV_FORMAT, FHIR_FORMAT, JSON_FORMAT, Upload, Upload
 from ..domain.notify import check_callback
 from ..domain.specs import get_or_404, resolve_batch, submit_jobs
 from ..problems import field_error, invalid, pydantic_errors
-from ..schemas import BatchCreated, BatchItem, BatchPublic
+from ..schemas import ID_PATTERN, BatchCreated, BatchItem, BatchPublic
 from ..store.base import FINISHED_STATUSES
 from .common import IdPath, media_type, problem_public, problem_responses, upload_bodies
-from .deps import ExecutorDep, SettingsDep, StoreDep
+from .deps import ExecutorDep, SettingsDep, TenantStoreDep
+from .idempotency import IDEMPOTENT
 
 router = APIRouter(prefix="/v1", tags=["batches"])
 
@@ -24,7 +26,7 @@ _MULTIPART = {"schema": {"type": "object", "required": ["file"], "properties": {
     "file": {"type": "string", "format": "binary",
              "description": "the multi-subject file: CSV, or FHIR JSON (part type application/fhir+json, or a "
                             "file name ending in .json)"},
-    "config_id": {"type": "string"},
+    "config_id": {"type": "string", "pattern": ID_PATTERN, "maxLength": 64},
     **UploadOptions.model_json_schema()["properties"]}}}
 _JOB_SPECS = {"schema": {"anyOf": [{"$ref": "#/components/schemas/BatchCreate"},
                                    {"type": "array", "items": {"$ref": "#/components/schemas/JobCreate"}}]}}
@@ -43,7 +45,8 @@ def _form_str(form: Any, key: str) -> str | None:
 
 async def read_batch_upload(
     request: Request, options: Annotated[UploadOptions, Query()],
-    config_id: Annotated[str | None, Query(description="config of every job of a CSV batch")] = None,
+    config_id: Annotated[str | None, Query(description="config of every job of a CSV batch", max_length=64,
+                                           pattern=ID_PATTERN)] = None,
 ) -> BatchUpload:
     """The body of a batch; a multipart form becomes its file part, its fields filling in the query's gaps."""
     mt = media_type(request)
@@ -62,21 +65,24 @@ async def read_batch_upload(
     if format_of(part_type) in (None, JSON_FORMAT):  # a file part is a series file: FHIR if .json, else CSV
         is_json = (file.filename or "").lower().endswith(".json")
         part_type = (FHIR_FORMAT if is_json else CSV_FORMAT).media_types[0]
-    return BatchUpload(Upload(part_type, await file.read(), merged), config_id or _form_str(form, "config_id"))
+    form_config_id = _form_str(form, "config_id")
+    if form_config_id is not None and not re.fullmatch(ID_PATTERN, form_config_id):
+        raise invalid([field_error("config_id", "not a record id (letters, digits, '_' and '-', at most 64)")])
+    return BatchUpload(Upload(part_type, await file.read(), merged), config_id or form_config_id)
 
 
-@router.post("/batches", status_code=202, response_model=BatchCreated,
+@router.post("/batches", dependencies=[IDEMPOTENT], status_code=202, response_model=BatchCreated,
              summary="Submit many jobs: a JSON list of job specs, or a multi-subject CSV or FHIR upload with a "
                      "config id",
              description="An upload stores and submits every subject that can be used and reports each other one "
                          "in `items` (status `rejected` with its problem): 202 when at least one job was "
                          "submitted, 422 listing every subject's problem when none was. A JSON list of job "
                          "specs is accepted whole or refused whole.",
-             responses=problem_responses(400, 404, 413, 422),
+             responses=problem_responses(404, post=True),
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
                  **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
 async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)], response: Response,
-                       store: StoreDep, executor: ExecutorDep, settings: SettingsDep,
+                       store: TenantStoreDep, executor: ExecutorDep, settings: SettingsDep,
                        callback_url: Annotated[str | None, Query(max_length=2000, description=
                                                                  "POSTed a signed batch.finished event when every "
                                                                  "job has finished")] = None) -> BatchCreated:
@@ -86,7 +92,7 @@ async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)],
     for i, spec in enumerate(plan.specs):
         check_callback(spec.callback_url, settings, field=f"jobs[{i}].callback_url")
     batch_id, jobs = await run_in_threadpool(submit_jobs, plan.specs, store=store, executor=executor, batch=True,
-                                             batch_callback_url=callback_url)
+                                             quotas=settings.quotas(), batch_callback_url=callback_url)
     response.headers["Location"] = f"/v1/batches/{batch_id}"
     items = [BatchItem(subject_id=s.series.get("subject_id"), status="submitted", job_id=j["id"],
                        series_id=j["series_id"]) for s, j in zip(plan.specs, jobs)]
@@ -102,7 +108,7 @@ def _batch_links(batch_id: str) -> dict[str, str]:
 
 
 @router.get("/batches/{batch_id}", response_model=BatchPublic, responses=problem_responses(404))
-def get_batch(batch_id: IdPath, store: StoreDep) -> BatchPublic:
+def get_batch(batch_id: IdPath, store: TenantStoreDep) -> BatchPublic:
     b = get_or_404(store.get_batch, batch_id, "batch")
     total = int(b["total"])
     finished = sum(b["counts"][s] for s in FINISHED_STATUSES)

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from ..problems import PROBLEM_MEDIA_TYPE, field_error, problem_document
+from ..problems import field_error
+from .guards import send_problem
 
 
 class BodyTooLarge(StarletteHTTPException):
@@ -43,14 +42,22 @@ class BodySizeLimitMiddleware:
                     raise BodyTooLarge(self.max_bytes)
             return msg
 
-        await self.app(scope, limited_receive, send)
+        started = False
+
+        async def tracking_send(message):
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except BodyTooLarge:  # raised outside the routes (a middleware reading the body)
+            if started:
+                raise
+            await self._reject(scope, send)
 
     async def _reject(self, scope, send):
-        doc = problem_document(
-            413, f"the request body is larger than the limit of {self.max_bytes} bytes (AQF_MAX_BODY_BYTES)",
-            errors=[field_error("body", f"larger than {self.max_bytes} bytes")], instance=scope.get("path"))
-        body = json.dumps(doc).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", PROBLEM_MEDIA_TYPE.encode()),
-                                (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": body})
+        await send_problem(
+            send, scope, 413, f"the request body is larger than the limit of {self.max_bytes} bytes "
+            "(AQF_MAX_BODY_BYTES)", [field_error("body", f"larger than {self.max_bytes} bytes")],
+            headers={"connection": "close"})

@@ -5,29 +5,42 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Path, Request
+from fastapi import Depends, Path, Request
 
 from ..domain.ingest import FORMATS, SeriesRead
-from ..problems import ProblemError, problem_document
-from ..schemas import (JobLinks, JobPublic, ModelConfigPublic, ProblemPublic, SeriesCreated, SeriesPublic,
+from ..problems import ProblemError, problem_document, unsupported_media_type
+from ..schemas import (ID_PATTERN, JobLinks, JobPublic, ModelConfigPublic, ProblemPublic, SeriesCreated, SeriesPublic,
                        SeriesSummary, SubjectStatus)
+from .guards import is_json_media_type
 
-IdPath = Annotated[str, Path(min_length=1, max_length=64)]
+IdPath = Annotated[str, Path(min_length=1, max_length=64, pattern=ID_PATTERN)]
 
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     code: {"model": ProblemPublic, "content": {"application/problem+json": {}}, "description": desc}
-    for code, desc in ((400, "Malformed request"), (404, "Unknown id"), (413, "Body too large"),
-                       (422, "Invalid input (the field and the reason are named)"))
+    for code, desc in (
+        (400, "Malformed request: malformed JSON (on every route), a Host not allowed, a malformed Idempotency-Key"),
+        (401, "No valid API key (Authorization: Bearer <key>); see WWW-Authenticate"),
+        (404, "Unknown id (or another tenant's)"),
+        (409, "A conflict (see the route); on a POST also: the first request with this Idempotency-Key is "
+              "still running (Retry-After)"),
+        (413, "Body larger than AQF_MAX_BODY_BYTES"),
+        (415, "Unsupported Content-Type"),
+        (422, "Invalid input (the field and the reason are named); on a POST also: an Idempotency-Key "
+              "reused with another request"),
+        (429, "Over a quota of the tenant (requests per minute, queued jobs); see Retry-After"))
 }
+#: What every /v1 route may answer; a POST adds 409, 413, 415.
+EVERY_ROUTE = (400, 401, 422, 429)
+POST_ROUTE = EVERY_ROUTE + (409, 413, 415)
 
 
-def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """Problem responses for the OpenAPI document (422 always: every route validates something)."""
-    return {c: PROBLEM_RESPONSES[c] for c in sorted(set(codes) | {422})}
+def problem_responses(*codes: int, post: bool = False) -> dict[int | str, dict[str, Any]]:
+    """Problem responses of a /v1 route for the OpenAPI document: ``codes`` and what every (POST) route may answer."""
+    return {c: PROBLEM_RESPONSES[c] for c in sorted(set(codes) | set(POST_ROUTE if post else EVERY_ROUTE))}
 
 
 def conflict_response(description: str) -> dict[int | str, dict[str, Any]]:
-    return {409: {"description": description, "content": {"application/problem+json": {}}}}
+    return {409: {"model": ProblemPublic, "description": description, "content": {"application/problem+json": {}}}}
 
 
 def upload_bodies(**override: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -37,6 +50,15 @@ def upload_bodies(**override: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 def media_type(request: Request) -> str:
     return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+def json_body(request: Request) -> None:
+    """415 unless the body is sent as JSON (routes whose only body is a JSON document)."""
+    if not is_json_media_type(request.headers.get("content-type")):
+        raise unsupported_media_type(media_type(request), "application/json")
+
+
+JSON_BODY = Depends(json_body)
 
 
 def problem_public(e: ProblemError) -> ProblemPublic:

@@ -9,31 +9,33 @@ from fastapi import APIRouter, Query, Response
 from ..domain.notify import check_callback
 from ..domain.specs import get_or_404, resolve_job_spec, submit_jobs
 from ..problems import ProblemError, field_error, invalid
-from ..schemas import JobCreate, JobPage, JobPublic, ResultPublic
+from ..schemas import ID_PATTERN, JobCreate, JobPage, JobPublic, ResultPublic
 from ..store.base import InvalidCursor, JobStatus
-from .common import IdPath, conflict_response, job_public, problem_responses
-from .deps import ExecutorDep, SettingsDep, StoreDep
+from .common import JSON_BODY, IdPath, conflict_response, job_public, problem_responses
+from .idempotency import IDEMPOTENT
+from .deps import ExecutorDep, SettingsDep, TenantStoreDep
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
 
-@router.post("/jobs", status_code=202, response_model=JobPublic, responses=problem_responses(400, 404, 413, 422))
-def create_job(body: JobCreate, response: Response, store: StoreDep, executor: ExecutorDep,
+@router.post("/jobs", dependencies=[IDEMPOTENT, JSON_BODY], status_code=202, response_model=JobPublic, responses=problem_responses(404, post=True))
+def create_job(body: JobCreate, response: Response, store: TenantStoreDep, executor: ExecutorDep,
                settings: SettingsDep) -> JobPublic:
     check_callback(body.callback_url, settings)
     spec = resolve_job_spec(body, store=store, tolerance=settings.sampling_tolerance)
-    _, (job,) = submit_jobs([spec], store=store, executor=executor, batch=False)
+    _, (job,) = submit_jobs([spec], store=store, executor=executor, batch=False, quotas=settings.quotas())
     response.headers["Location"] = f"/v1/jobs/{job['id']}"
     return job_public(job)
 
 
-@router.get("/jobs", response_model=JobPage, responses=problem_responses(422))
+@router.get("/jobs", response_model=JobPage, responses=problem_responses())
 def list_jobs(
-    store: StoreDep, settings: SettingsDep,
+    store: TenantStoreDep, settings: SettingsDep,
     status: Annotated[JobStatus | None, Query()] = None,
-    batch: Annotated[str | None, Query(description="batch id")] = None,
+    batch: Annotated[str | None, Query(description="batch id", max_length=64, pattern=ID_PATTERN)] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
+    cursor: Annotated[str | None, Query(description="next_cursor of the previous page", min_length=1,
+                                        max_length=200)] = None,
 ) -> JobPage:
     try:
         items, nxt = store.list_jobs(status=status, batch_id=batch, limit=min(limit, settings.page_size_max),
@@ -44,13 +46,13 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic, responses=problem_responses(404))
-def get_job(job_id: IdPath, store: StoreDep) -> JobPublic:
+def get_job(job_id: IdPath, store: TenantStoreDep) -> JobPublic:
     return job_public(get_or_404(store.get_job, job_id, "job"), store.get_webhook(f"job:{job_id}"))
 
 
 @router.delete("/jobs/{job_id}", status_code=200, response_model=JobPublic, summary="Cancel a queued or running job",
                responses={**problem_responses(404), **conflict_response("The job has already finished")})
-def cancel_job(job_id: IdPath, store: StoreDep, executor: ExecutorDep) -> JobPublic:
+def cancel_job(job_id: IdPath, store: TenantStoreDep, executor: ExecutorDep) -> JobPublic:
     job = get_or_404(store.get_job, job_id, "job")
     if store.cancel_job(job_id) is None:
         job = store.get_job(job_id) or job
@@ -62,7 +64,7 @@ def cancel_job(job_id: IdPath, store: StoreDep, executor: ExecutorDep) -> JobPub
 
 @router.get("/jobs/{job_id}/result", response_model=ResultPublic,
             responses={**problem_responses(404), **conflict_response("The job has not succeeded (yet)")})
-def get_result(job_id: IdPath, store: StoreDep) -> Any:
+def get_result(job_id: IdPath, store: TenantStoreDep) -> Any:
     job = get_or_404(store.get_job, job_id, "job")
     if job["status"] != "succeeded":
         detail = f"job {job_id} is {job['status']}: no result"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -11,8 +10,6 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..problems import PROBLEM_MEDIA_TYPE, ProblemError, field_error, invalid, problem_document, pydantic_errors, status_title
-
-log = logging.getLogger("app")
 
 
 def problem_response(request: Request | None, status: int, detail: str, **kw: Any) -> JSONResponse:
@@ -32,8 +29,10 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = pydantic_errors(list(exc.errors()))
+        # malformed JSON is 400 on every route (JsonBodyGuard answers it first when the type says JSON)
+        status = 400 if any(e.get("type") == "json_invalid" for e in exc.errors()) else 422
         raise_ = invalid(errors)
-        return problem_response(request, 422, raise_.detail, errors=errors)
+        return problem_response(request, status, raise_.detail, errors=errors)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -44,11 +43,13 @@ def install_problem_handlers(app: FastAPI) -> None:
             errors = [field_error("path", f"no resource at {request.url.path}")]
         elif status == 413:
             errors = [field_error("body", "larger than the configured limit")]
-        elif status == 405:
-            errors = [field_error("method", f"{request.method} is not allowed on {request.url.path}")]
-        return problem_response(request, status, detail, errors=errors, headers=getattr(exc, "headers", None))
+        headers = getattr(exc, "headers", None)
+        if status == 405:
+            from . import allowed_methods
 
-    @app.exception_handler(Exception)
-    async def _unhandled(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return problem_response(request, 500, "internal server error", type_="about:blank")
+            allow = allowed_methods(request.url.path)
+            errors = [field_error("method", f"{request.method} is not allowed on {request.url.path}; "
+                                            f"allowed: {', '.join(allow)}")]
+            headers = {**(headers or {}), "Allow": ", ".join(allow)}
+        return problem_response(request, status, detail, errors=errors, headers=headers)
+    # anything else is answered (once, logged once) by app.api.guards.RequestContext

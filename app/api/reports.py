@@ -22,7 +22,7 @@ from ..render.table import csv_line, csv_header
 from ..schemas import BatchResultsPage
 from ..store.base import InvalidCursor
 from .common import IdPath, conflict_response, problem_responses
-from .deps import SettingsDep, StoreDep
+from .deps import SettingsDep, TenantStoreDep
 
 router = APIRouter(prefix="/v1")
 
@@ -47,7 +47,7 @@ def _picture(render, store, job_id: str, width: int, height: int, days: int | No
 
 @router.get("/jobs/{job_id}/plot.svg", tags=["jobs"], response_class=Response,
             responses={200: {"content": {"image/svg+xml": {}}}, **problem_responses(404, 422), **_NOT_DONE})
-def job_plot_svg(job_id: IdPath, store: StoreDep, width: Width = 800, height: Height = 400,
+def job_plot_svg(job_id: IdPath, store: TenantStoreDep, width: Width = 800, height: Height = 400,
                  days: Days = None) -> Response:
     """The Fig.-1 plot of the job: measurements, the fitted curve, the daily mean with its 95 % band."""
     return _picture(aqf.plot.render_svg, store, job_id, width, height, days, "image/svg+xml")
@@ -55,7 +55,7 @@ def job_plot_svg(job_id: IdPath, store: StoreDep, width: Width = 800, height: He
 
 @router.get("/jobs/{job_id}/plot.png", tags=["jobs"], response_class=Response,
             responses={200: {"content": {"image/png": {}}}, **problem_responses(404, 422), **_NOT_DONE})
-def job_plot_png(job_id: IdPath, store: StoreDep, width: Width = 800, height: Height = 400,
+def job_plot_png(job_id: IdPath, store: TenantStoreDep, width: Width = 800, height: Height = 400,
                  days: Days = None) -> Response:
     """The plot of ``plot.svg`` as a PNG of ``width`` x ``height`` pixels."""
     return _picture(aqf.plot.render_png, store, job_id, width, height, days, "image/png")
@@ -63,7 +63,7 @@ def job_plot_png(job_id: IdPath, store: StoreDep, width: Width = 800, height: He
 
 @router.get("/jobs/{job_id}/report", tags=["jobs"], response_class=HTMLResponse,
             responses={200: {"content": {"text/html": {}}}, **problem_responses(404), **_NOT_DONE})
-def job_report(job_id: IdPath, store: StoreDep) -> HTMLResponse:
+def job_report(job_id: IdPath, store: TenantStoreDep) -> HTMLResponse:
     """One self-contained HTML page: the plot, the numbers with their uncertainty, diagnostics, configuration."""
     docs = succeeded_job(store, job_id)
     return HTMLResponse(job_report_html(docs.result, docs.series, job=docs.job, config=docs.config))
@@ -71,7 +71,7 @@ def job_report(job_id: IdPath, store: StoreDep) -> HTMLResponse:
 
 @router.get("/batches/{batch_id}/report", tags=["batches"], response_class=HTMLResponse,
             responses={200: {"content": {"text/html": {}}}, **problem_responses(404)})
-def batch_report(batch_id: IdPath, store: StoreDep) -> HTMLResponse:
+def batch_report(batch_id: IdPath, store: TenantStoreDep) -> HTMLResponse:
     """The cohort page: a row and a small plot per subject, distributions of lambda, sigma and the daily mean."""
     batch = get_or_404(store.get_batch, batch_id, "batch")
     return HTMLResponse(cohort_report_html(batch, batch_subjects(store, batch_id, with_documents=True)))
@@ -79,7 +79,7 @@ def batch_report(batch_id: IdPath, store: StoreDep) -> HTMLResponse:
 
 @router.get("/batches/{batch_id}/results", tags=["batches"], response_model=BatchResultsPage,
             responses=problem_responses(404, 422))
-def batch_results(batch_id: IdPath, store: StoreDep, settings: SettingsDep,
+def batch_results(batch_id: IdPath, store: TenantStoreDep, settings: SettingsDep,
                   limit: Annotated[int, Query(ge=1, le=500)] = 100,
                   cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
                   ) -> BatchResultsPage:
@@ -94,7 +94,7 @@ def batch_results(batch_id: IdPath, store: StoreDep, settings: SettingsDep,
 
 @router.get("/batches/{batch_id}/results.csv", tags=["batches"], response_class=StreamingResponse,
             responses={200: {"content": {"text/csv": {}}}, **problem_responses(404)})
-def batch_results_csv(batch_id: IdPath, store: StoreDep) -> StreamingResponse:
+def batch_results_csv(batch_id: IdPath, store: TenantStoreDep) -> StreamingResponse:
     """Every subject's summary row as CSV (RFC 4180, UTF-8), streamed."""
     subjects = batch_subjects(store, batch_id)
     first = next(subjects, None)  # an unknown batch is a 404 before the response starts

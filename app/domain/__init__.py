@@ -7,4 +7,5 @@
 * :mod:`.specs` -- job specs (ids or inline payloads) -> validated pairs -> queued jobs.
 * :mod:`.jobs` -- :func:`~.jobs.run_job`, the one job function every executor runs.
 * :mod:`.results` -- the result document of a job and the problem document of a failure.
+* :mod:`.keys` -- API keys: made (shown once, stored as a hash) and checked.
 """

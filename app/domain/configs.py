@@ -30,6 +30,8 @@ DEFAULT_THETA0 = (1e-4, 1e-4)
 DEFAULT_R = 0.125**2
 DEFAULT_U_STAR = 36.0
 
+#: The longest identification window (minutes or samples): far beyond any series, small enough to count in.
+MAX_WINDOW = 1e12
 _WINDOW = re.compile(
     r"^\s*(?:first\s+)?(?P<n>\d+(?:\.\d+)?)\s*(?P<u>h|hr|hrs|hours?|min|mins|minutes?|d|days?|samples?)\s*$",
     re.IGNORECASE,
@@ -46,11 +48,13 @@ def parse_window(text: str | None) -> tuple[float, str] | None:
     n, u = float(m["n"]), m["u"].lower()
     if n <= 0:
         raise ValueError("the window must be longer than zero")
+    factor = 1.0 if u.startswith(("sample", "min")) else 60.0 if u.startswith("h") else 1440.0
+    if not n * factor <= MAX_WINDOW:
+        raise ValueError(f"the window is longer than {MAX_WINDOW:g} minutes or samples")
     if u.startswith("sample"):
         if n != int(n):
             raise ValueError("a number of samples must be whole")
         return n, "samples"
-    factor = 60.0 if u.startswith("h") else 1440.0 if u.startswith("d") else 1.0
     return n * factor, "minutes"
 
 

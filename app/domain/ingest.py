@@ -329,7 +329,8 @@ class SeriesFormat:
 
 
 JSON_FORMAT = SeriesFormat(("application/json",), _read_json, {"$ref": "#/components/schemas/SeriesCreate"})
-CSV_FORMAT = SeriesFormat(("text/csv", "application/csv", "text/plain"), _read_csv, {"type": "string", "description": (
+# not text/plain: a browser form may send it cross-origin without a preflight
+CSV_FORMAT = SeriesFormat(("text/csv", "application/csv"), _read_csv, {"type": "string", "description": (
     "A header line and one row per sample; separator ',', ';' or tab and decimal commas detected; UTF-8 "
     "(with or without BOM) or UTF-16 with BOM. Columns named by time_column (default 'time'), "
     "value_column ('temperature'), subject_column (default 'subject_id' when present: one series per "

@@ -15,7 +15,7 @@ from pydantic import TypeAdapter, ValidationError
 from ..executor.base import Executor
 from ..problems import ProblemError, field_error, invalid, not_found, pydantic_errors, unsupported_media_type
 from ..schemas import BatchCreate, JobCreate
-from ..store.base import JobStore
+from ..store.tenant import TenantStore
 from .configs import check_pair, normalize_config
 from .ingest import (JSON_FORMAT, Rejected, Upload, accepted_media_types, decode_json, format_of, normalize_json,
                      require_usable)
@@ -35,6 +35,56 @@ class JobSpec:
     callback_url: str | None = None
 
 
+@dataclass(frozen=True)
+class Quotas:
+    """What one tenant may ask for (``AQF_QUOTA_*``)."""
+
+    queued_jobs: int = 1000
+    samples_per_series: int = 200_000
+    subjects_per_batch: int = 500
+    max_slots: int = 200_000
+    """Grid slots of one series (missing samples count: each costs filter time)."""
+    max_slots_per_sample: float = 20.0
+    ratio_free_slots: int = 10_000
+    """A grid up to this size is cheap whatever its gaps: the slots-per-sample limit applies to larger ones."""
+    retry_after_seconds: int = 30
+    """What a 429 for too many queued jobs suggests: about the time a few jobs take."""
+
+    def check_series(self, payloads: list[dict[str, Any]], fields: list[str]) -> None:
+        """422 naming the series with more observed samples than the quota (a retry cannot help: not 429)."""
+        for payload, field in zip(payloads, fields):
+            self.check_grid(int(payload["n_samples"]), int(payload["n_observed"]), field)
+            if int(payload["n_observed"]) > self.samples_per_series:
+                raise invalid([field_error(field, f"{payload['n_observed']} observed samples: more than the quota "
+                                                  f"of {self.samples_per_series} (AQF_QUOTA_SAMPLES_PER_SERIES)")])
+
+    def check_grid(self, slots: int, observed: int, field: str) -> None:
+        """422 when a grid of ``slots`` with ``observed`` samples would cost far more than its data.
+
+        A few samples far apart on a fine grid (months on a 1 min grid) would expand to
+        millions of slots and minutes of CPU: refused, not run.
+        """
+        if slots > self.max_slots:
+            raise invalid([field_error(field, f"{slots} grid slots: more than the limit of {self.max_slots} "
+                                              "(AQF_MAX_SLOTS_PER_SERIES)")])
+        if slots > max(self.ratio_free_slots, self.max_slots_per_sample * observed):
+            raise invalid([field_error(field, f"{slots} grid slots for {observed} observed sample(s): more than "
+                                              f"{self.max_slots_per_sample:g} slots per sample "
+                                              "(AQF_MAX_SLOTS_PER_SAMPLE); check interval_minutes")])
+
+    def check_submission(self, specs: list["JobSpec"], store: TenantStore, *, field: str) -> None:
+        """422 for a batch over the subject quota; 429 with Retry-After when the queue of the tenant is full."""
+        if len(specs) > self.subjects_per_batch:
+            raise invalid([field_error(field, f"{len(specs)} jobs: more than the quota of {self.subjects_per_batch} "
+                                              "per batch (AQF_QUOTA_SUBJECTS_PER_BATCH)")])
+        queued = store.count_jobs(status="queued")
+        if queued + len(specs) > self.queued_jobs:
+            raise ProblemError(429, f"{queued} jobs queued; {len(specs)} more would pass the quota of "
+                                    f"{self.queued_jobs} (AQF_QUOTA_QUEUED_JOBS)",
+                               errors=[field_error(field, "too many queued jobs; retry when some have finished")],
+                               headers={"Retry-After": str(self.retry_after_seconds)})
+
+
 def get_or_404(getter: Callable[[str], dict[str, Any] | None], record_id: str, kind: str,
                field: str | None = None) -> dict[str, Any]:
     """The stored record, or a 404 problem (naming ``field`` of the request when given)."""
@@ -47,7 +97,7 @@ def get_or_404(getter: Callable[[str], dict[str, Any] | None], record_id: str, k
     return rec
 
 
-def resolve_job_spec(spec: JobCreate, *, store: JobStore, tolerance: float, prefix: str = "") -> JobSpec:
+def resolve_job_spec(spec: JobCreate, *, store: TenantStore, tolerance: float, prefix: str = "") -> JobSpec:
     """One job spec (ids or inline payloads) -> a validated pair; 404 for an unknown id."""
     p = prefix + "." if prefix else ""
     if (spec.series_id is None) == (spec.series is None):
@@ -69,7 +119,7 @@ def resolve_job_spec(spec: JobCreate, *, store: JobStore, tolerance: float, pref
 _job_list = TypeAdapter(list[JobCreate])
 
 
-def resolve_job_specs(data: Any, *, store: JobStore, tolerance: float) -> list[JobSpec]:
+def resolve_job_specs(data: Any, *, store: TenantStore, tolerance: float) -> list[JobSpec]:
     """A decoded JSON batch (a list of job specs, or ``{"jobs": [...]}``) -> validated pairs."""
     try:
         specs = _job_list.validate_python(data) if isinstance(data, list) else BatchCreate.model_validate(data).jobs
@@ -103,7 +153,7 @@ def pair_with_config(series_list: list[dict[str, Any]], config: dict[str, Any], 
     return plan
 
 
-def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tolerance: float) -> BatchPlan:
+def resolve_batch(upload: Upload, *, config_id: str | None, store: TenantStore, tolerance: float) -> BatchPlan:
     """A batch body -> validated pairs: JSON job specs (all or nothing), or the subjects of an
     upload with ``config_id`` (every usable subject, the others rejected one by one; a 422 when
     none is usable).
@@ -126,12 +176,17 @@ def resolve_batch(upload: Upload, *, config_id: str | None, store: JobStore, tol
     return plan
 
 
-def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor, batch: bool,
-                batch_callback_url: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
+def submit_jobs(specs: list[JobSpec], *, store: TenantStore, executor: Executor, batch: bool,
+                quotas: Quotas, batch_callback_url: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
     """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them.
 
-    Callbacks are registered before any job is submitted, so none can finish unannounced.
+    The quotas are checked first: nothing is stored when one is exceeded. Callbacks are
+    registered before any job is submitted, so none can finish unannounced.
     """
+    field = "jobs" if batch else "series"
+    quotas.check_series([s.series for s in specs],
+                        [f"jobs[{i}].series" if batch else "series" for i in range(len(specs))])
+    quotas.check_submission(specs, store, field=field)
     new_series = [s for s in specs if s.series_id is None]
     if new_series:
         for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):

@@ -23,6 +23,11 @@ class JobStore(ABC):
 
     A job record: ``id, owner, status, series_id, config_id, batch_id, created_at, started_at,
     finished_at, attempts, error`` (problem document or None).
+
+    Tenancy: every record has an ``owner`` (the tenant). A read given ``owner`` sees only that
+    tenant's records (another's id is "not found"); ``owner=None`` reads across tenants and is
+    for the executor and the CLI only. The routes reach the store through
+    :class:`app.store.tenant.TenantStore`, which always passes the owner.
     """
 
     @abstractmethod
@@ -40,13 +45,13 @@ class JobStore(ABC):
     def create_series(self, payloads: list[dict[str, Any]], owner: str | None = None) -> list[dict[str, Any]]: ...
 
     @abstractmethod
-    def get_series(self, series_id: str) -> dict[str, Any] | None: ...
+    def get_series(self, series_id: str, owner: str | None = None) -> dict[str, Any] | None: ...
 
     @abstractmethod
     def create_config(self, payload: dict[str, Any], owner: str | None = None) -> dict[str, Any]: ...
 
     @abstractmethod
-    def get_config(self, config_id: str) -> dict[str, Any] | None: ...
+    def get_config(self, config_id: str, owner: str | None = None) -> dict[str, Any] | None: ...
 
     # jobs
     @abstractmethod
@@ -58,11 +63,11 @@ class JobStore(ABC):
         """
 
     @abstractmethod
-    def get_job(self, job_id: str) -> dict[str, Any] | None: ...
+    def get_job(self, job_id: str, owner: str | None = None) -> dict[str, Any] | None: ...
 
     @abstractmethod
     def list_jobs(self, *, status: str | None = None, batch_id: str | None = None, limit: int = 50,
-                  cursor: str | None = None) -> tuple[list[dict[str, Any]], str | None]:
+                  cursor: str | None = None, owner: str | None = None) -> tuple[list[dict[str, Any]], str | None]:
         """One page of jobs, oldest first, and the cursor of the next page (None on the last).
 
         Raises :class:`InvalidCursor` for a cursor that is not the ``next_cursor`` of a page.
@@ -110,5 +115,51 @@ class JobStore(ABC):
 
     # batches
     @abstractmethod
-    def get_batch(self, batch_id: str) -> dict[str, Any] | None:
+    def get_batch(self, batch_id: str, owner: str | None = None) -> dict[str, Any] | None:
         """The batch record with ``counts`` per status (every one of :data:`JOB_STATUSES`) and ``total``."""
+
+    @abstractmethod
+    def count_jobs(self, *, status: str, owner: str | None = None) -> int: ...
+
+    # erasure and retention
+    @abstractmethod
+    def delete_series(self, series_id: str, owner: str | None = None) -> list[str] | None:
+        """Delete a series with its jobs, their results and whatever else is derived from them.
+
+        Returns the ids of the deleted jobs (the caller cancels the ones still running), or
+        None when there is no such series (of ``owner``).
+        """
+
+    @abstractmethod
+    def purge_before(self, cutoff: Any) -> int:
+        """Delete the series created before ``cutoff`` as :meth:`delete_series` does; expired idempotency records."""
+
+    # API keys: ``id`` (public part of the key), ``name``, ``tenant``, ``secret_sha256``, ``created_at``, ``revoked_at``
+    @abstractmethod
+    def create_api_key(self, key_id: str, *, name: str, tenant: str, secret_sha256: str) -> dict[str, Any]: ...
+
+    @abstractmethod
+    def get_api_key(self, key_id: str) -> dict[str, Any] | None: ...
+
+    @abstractmethod
+    def list_api_keys(self) -> list[dict[str, Any]]: ...
+
+    @abstractmethod
+    def revoke_api_key(self, key_id: str) -> bool:
+        """Revoke an active key at once; False when there is no such active key."""
+
+    @abstractmethod
+    def count_active_api_keys(self) -> int: ...
+
+    # idempotency records (per owner and Idempotency-Key)
+    @abstractmethod
+    def begin_idempotent(self, owner: str, key: str, fingerprint: str,
+                         ttl_seconds: float) -> dict[str, Any] | None:
+        """Claim the key for a first request (returns None), or return the record already there."""
+
+    @abstractmethod
+    def finish_idempotent(self, owner: str, key: str, *, status: int, headers: dict[str, str],
+                          body: bytes) -> None: ...
+
+    @abstractmethod
+    def drop_idempotent(self, owner: str, key: str) -> None: ...

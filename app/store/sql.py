@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import secrets
 import threading
 import time
@@ -21,11 +22,13 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     MetaData,
     String,
     Table,
     and_,
     create_engine,
+    delete,
     event,
     func,
     insert,
@@ -36,6 +39,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.exc import IntegrityError
 
 from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, InvalidCursor, JobStore
 
@@ -87,6 +91,26 @@ results_t = Table(
     Column("created_at", DateTime(timezone=True), nullable=False),
     Column("payload", JsonType, nullable=False),
 )
+api_keys_t = Table(
+    "api_keys", metadata,
+    Column("id", String(32), primary_key=True),
+    Column("name", String(200), nullable=False),
+    Column("tenant", String(200), nullable=False),
+    Column("secret_sha256", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("revoked_at", DateTime(timezone=True), nullable=True),
+)
+idempotency_t = Table(
+    "idempotency_records", metadata,
+    Column("owner", String(200), primary_key=True),
+    Column("key", String(255), primary_key=True),
+    Column("fingerprint", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("expires_at", DateTime(timezone=True), nullable=False, index=True),
+    Column("status", Integer, nullable=True),  # None while the first request is in flight
+    Column("headers", JSON, nullable=True),
+    Column("body", LargeBinary, nullable=True),  # bytes as sent: a 4xx may quote input PostgreSQL's JSONB refuses
+)
 
 webhooks_t = Table(
     "webhooks", metadata,
@@ -132,7 +156,9 @@ def _decode_cursor(cursor: str) -> tuple[datetime, str]:
     try:
         raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
         t, i = json.loads(raw)
-        return _aware(datetime.fromisoformat(t)), str(i)  # type: ignore[return-value]
+        if not (isinstance(i, str) and re.fullmatch("[0-9a-f]{32}", i)):  # the form of new_id()
+            raise ValueError("not a record id")
+        return _aware(datetime.fromisoformat(t)), i  # type: ignore[return-value]
     except Exception as e:
         raise InvalidCursor("malformed cursor") from e
 
@@ -144,7 +170,8 @@ class SqlStore(JobStore):
             url = url.set(drivername="postgresql+psycopg")
         self.url = url
         self.schema = schema
-        kwargs: dict[str, Any] = {"echo": echo, "future": True}
+        # hide_parameters: a database error must not carry the row (subject ids, values) into a log
+        kwargs: dict[str, Any] = {"echo": echo, "future": True, "hide_parameters": True}
         if self.url.get_backend_name() == "sqlite":
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
         else:
@@ -203,9 +230,9 @@ class SqlStore(JobStore):
         out.update(id=r["id"], owner=r["owner"], created_at=_aware(r["created_at"]))
         return out
 
-    def get_series(self, series_id: str) -> dict[str, Any] | None:
+    def get_series(self, series_id: str, owner: str | None = None) -> dict[str, Any] | None:
         with self.engine.connect() as c:
-            r = c.execute(select(series_t).where(series_t.c.id == series_id)).first()
+            r = c.execute(_owned(select(series_t).where(series_t.c.id == series_id), series_t, owner)).first()
         return None if r is None else self._series(r)
 
     def create_config(self, payload: dict[str, Any], owner: str | None = None) -> dict[str, Any]:
@@ -220,9 +247,9 @@ class SqlStore(JobStore):
         return {"id": r["id"], "owner": r["owner"], "name": r["name"], "created_at": _aware(r["created_at"]),
                 "config": r["payload"]}
 
-    def get_config(self, config_id: str) -> dict[str, Any] | None:
+    def get_config(self, config_id: str, owner: str | None = None) -> dict[str, Any] | None:
         with self.engine.connect() as c:
-            r = c.execute(select(configs_t).where(configs_t.c.id == config_id)).first()
+            r = c.execute(_owned(select(configs_t).where(configs_t.c.id == config_id), configs_t, owner)).first()
         return None if r is None else self._config(r)
 
     # ------------------------------------------------------------------ jobs
@@ -248,14 +275,14 @@ class SqlStore(JobStore):
                 conn.execute(insert(jobs_t), rows)
         return batch_id, [self._job(r) for r in rows]
 
-    def get_job(self, job_id: str) -> dict[str, Any] | None:
+    def get_job(self, job_id: str, owner: str | None = None) -> dict[str, Any] | None:
         with self.engine.connect() as c:
-            r = c.execute(select(jobs_t).where(jobs_t.c.id == job_id)).first()
+            r = c.execute(_owned(select(jobs_t).where(jobs_t.c.id == job_id), jobs_t, owner)).first()
         return None if r is None else self._job(r)
 
     def list_jobs(self, *, status: str | None = None, batch_id: str | None = None, limit: int = 50,
-                  cursor: str | None = None) -> tuple[list[dict[str, Any]], str | None]:
-        q = select(jobs_t)
+                  cursor: str | None = None, owner: str | None = None) -> tuple[list[dict[str, Any]], str | None]:
+        q = _owned(select(jobs_t), jobs_t, owner)
         if status is not None:
             q = q.where(jobs_t.c.status == status)
         if batch_id is not None:
@@ -337,9 +364,9 @@ class SqlStore(JobStore):
         return None if r is None else {"url": r.url, "state": r.state, "attempts": r.attempts}
 
     # ------------------------------------------------------------------ batches
-    def get_batch(self, batch_id: str) -> dict[str, Any] | None:
+    def get_batch(self, batch_id: str, owner: str | None = None) -> dict[str, Any] | None:
         with self.engine.connect() as c:
-            b = c.execute(select(batches_t).where(batches_t.c.id == batch_id)).first()
+            b = c.execute(_owned(select(batches_t).where(batches_t.c.id == batch_id), batches_t, owner)).first()
             if b is None:
                 return None
             counts = dict(c.execute(select(jobs_t.c.status, func.count()).where(jobs_t.c.batch_id == batch_id)
@@ -347,7 +374,129 @@ class SqlStore(JobStore):
         out = dict(b._mapping)
         out["created_at"] = _aware(out["created_at"])
         out["counts"] = {s: int(counts.get(s, 0)) for s in JOB_STATUSES}
+        out["total"] = sum(out["counts"].values())  # jobs of an erased series are gone from the batch
         return out
+
+    def count_jobs(self, *, status: str, owner: str | None = None) -> int:
+        q = _owned(select(func.count()).select_from(jobs_t).where(jobs_t.c.status == status), jobs_t, owner)
+        with self.engine.connect() as c:
+            return int(c.execute(q).scalar_one())
+
+    # ------------------------------------------------------------------ erasure and retention
+    def delete_series(self, series_id: str, owner: str | None = None) -> list[str] | None:
+        """Delete a series and everything derived from it; the ids of its jobs, or None if there is no such series."""
+        with self.engine.begin() as c:
+            if c.execute(_owned(select(series_t.c.id).where(series_t.c.id == series_id), series_t,
+                                owner)).first() is None:
+                return None
+            return self._delete_series_where(c, series_t.c.id == series_id)
+
+    def purge_before(self, cutoff: datetime) -> int:
+        """Delete every series created before ``cutoff`` with its jobs and results, and expired idempotency
+        records; returns the number of series deleted."""
+        with self.engine.begin() as c:
+            n = int(c.execute(select(func.count()).select_from(series_t)
+                              .where(series_t.c.created_at < cutoff)).scalar_one())
+            self._delete_series_where(c, series_t.c.created_at < cutoff)
+            c.execute(delete(idempotency_t).where(idempotency_t.c.expires_at < utcnow()))
+        return n
+
+    @staticmethod
+    def _delete_series_where(c: Any, condition: Any) -> list[str]:
+        series_ids = select(series_t.c.id).where(condition).scalar_subquery()
+        job_ids = [r[0] for r in c.execute(select(jobs_t.c.id).where(jobs_t.c.series_id.in_(series_ids)))]
+        batch_ids = {r[0] for r in c.execute(select(jobs_t.c.batch_id).where(jobs_t.c.series_id.in_(series_ids),
+                                                                             jobs_t.c.batch_id.is_not(None)))}
+        for table in DERIVED_FROM_JOBS:
+            c.execute(delete(table).where(table.c.job_id.in_(select(jobs_t.c.id)
+                                                              .where(jobs_t.c.series_id.in_(series_ids)))))
+        c.execute(delete(jobs_t).where(jobs_t.c.series_id.in_(series_ids)))
+        c.execute(delete(series_t).where(condition))
+        if batch_ids:  # a batch left without jobs goes too
+            c.execute(delete(batches_t).where(batches_t.c.id.in_(batch_ids),
+                                              ~select(jobs_t.c.id).where(jobs_t.c.batch_id == batches_t.c.id)
+                                              .exists()))
+        return job_ids
+
+    # ------------------------------------------------------------------ API keys
+    def create_api_key(self, key_id: str, *, name: str, tenant: str, secret_sha256: str) -> dict[str, Any]:
+        row = {"id": key_id, "name": name, "tenant": tenant, "secret_sha256": secret_sha256,
+               "created_at": utcnow(), "revoked_at": None}
+        with self.engine.begin() as c:
+            c.execute(insert(api_keys_t), [row])
+        return row
+
+    def get_api_key(self, key_id: str) -> dict[str, Any] | None:
+        with self.engine.connect() as c:
+            r = c.execute(select(api_keys_t).where(api_keys_t.c.id == key_id)).first()
+        return None if r is None else _key(r)
+
+    def list_api_keys(self) -> list[dict[str, Any]]:
+        with self.engine.connect() as c:
+            return [_key(r) for r in c.execute(select(api_keys_t).order_by(api_keys_t.c.created_at))]
+
+    def revoke_api_key(self, key_id: str) -> bool:
+        with self.engine.begin() as c:
+            r = c.execute(update(api_keys_t).where(api_keys_t.c.id == key_id, api_keys_t.c.revoked_at.is_(None))
+                          .values(revoked_at=utcnow()))
+            return r.rowcount == 1
+
+    def count_active_api_keys(self) -> int:
+        with self.engine.connect() as c:
+            return int(c.execute(select(func.count()).select_from(api_keys_t)
+                                 .where(api_keys_t.c.revoked_at.is_(None))).scalar_one())
+
+    # ------------------------------------------------------------------ idempotency records
+    def begin_idempotent(self, owner: str, key: str, fingerprint: str,
+                         ttl_seconds: float) -> dict[str, Any] | None:
+        """Claim ``key`` for a first request (None), or return the record already there.
+
+        An expired record is replaced. The returned record has ``fingerprint`` and ``status``
+        (None while the first request is in flight), ``headers`` and ``body`` once it is done.
+        """
+        now = utcnow()
+        row = {"owner": owner, "key": key, "fingerprint": fingerprint, "created_at": now,
+               "expires_at": datetime.fromtimestamp(now.timestamp() + ttl_seconds, timezone.utc),
+               "status": None, "headers": None, "body": None}
+        for _ in range(3):
+            try:
+                with self.engine.begin() as c:
+                    c.execute(delete(idempotency_t).where(idempotency_t.c.owner == owner, idempotency_t.c.key == key,
+                                                          idempotency_t.c.expires_at < now))
+                    c.execute(insert(idempotency_t), [row])
+                return None
+            except IntegrityError:
+                with self.engine.connect() as c:
+                    r = c.execute(select(idempotency_t).where(idempotency_t.c.owner == owner,
+                                                              idempotency_t.c.key == key)).first()
+                if r is not None:
+                    return dict(r._mapping)
+        raise RuntimeError("idempotency record neither insertable nor readable")  # pragma: no cover
+
+    def finish_idempotent(self, owner: str, key: str, *, status: int, headers: dict[str, str], body: bytes) -> None:
+        with self.engine.begin() as c:
+            c.execute(update(idempotency_t).where(idempotency_t.c.owner == owner, idempotency_t.c.key == key)
+                      .values(status=status, headers=headers, body=body))
+
+    def drop_idempotent(self, owner: str, key: str) -> None:
+        with self.engine.begin() as c:
+            c.execute(delete(idempotency_t).where(idempotency_t.c.owner == owner, idempotency_t.c.key == key))
+
+
+#: Tables keyed by a job id that go when their job goes (erasure, retention).
+DERIVED_FROM_JOBS: tuple[Table, ...] = (results_t,)
+
+
+def _owned(query: Any, table: Table, owner: str | None) -> Any:
+    """``query`` restricted to the records of ``owner`` (None: every owner, for the executor and the CLI)."""
+    return query if owner is None else query.where(table.c.owner == owner)
+
+
+def _key(r: Any) -> dict[str, Any]:
+    out = dict(r._mapping)
+    for k in ("created_at", "revoked_at"):
+        out[k] = _aware(out[k])
+    return out
 
 
 def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
