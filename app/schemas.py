@@ -283,6 +283,9 @@ class JobCreate(_In):
     callback_url: str | None = Field(default=None, max_length=2000,
                                      description="POSTed a signed job.finished event when the job has finished")
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": [
+        _one_of("series_id", "series"), _one_of("config_id", "config")]})
+
 
 class WebhookAttempt(BaseModel):
     attempt: int
@@ -297,9 +300,6 @@ class WebhookPublic(BaseModel):
     url: str
     state: Literal["pending", "sending", "done"]
     attempts: list[WebhookAttempt]
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"allOf": [
-        _one_of("series_id", "series"), _one_of("config_id", "config")]})
 
 
 class JobLinks(BaseModel):

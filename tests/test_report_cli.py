@@ -21,7 +21,9 @@ from app_helpers import REPO, LiveServer, csv_text, simulated
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     folder = tmp_path_factory.mktemp("submit-server")
-    live = LiveServer(f"sqlite:///{folder / 'db.sqlite3'}", folder / "server.log", workers=2).start()
+    # the loopback default without keys (AQF_TOKEN is how `aqf submit` sends one)
+    live = LiveServer(f"sqlite:///{folder / 'db.sqlite3'}", folder / "server.log", workers=2,
+                      AQF_AUTH="disabled").start()
     yield live
     live.stop()
 

@@ -99,8 +99,9 @@ def big_client(tmp_path, app_null_executor):
     from app.main import create_app
     from app.settings import Settings
 
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'big.sqlite3'}", workers=1, max_body_bytes=50_000_000)
-    with TestClient(create_app(settings, executor=app_null_executor)) as c:
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'big.sqlite3'}", workers=1, max_body_bytes=50_000_000,
+                        auth="disabled", quota_subjects_per_batch=1000, quota_requests_per_minute=1_000_000)
+    with TestClient(create_app(settings, executor=app_null_executor), base_url="http://127.0.0.1") as c:
         yield c
 
 

@@ -39,7 +39,7 @@ def test_job_and_batch_events_are_signed_retried_and_shown(server):
     receiver = Receiver([500, 200])
     verifier = standardwebhooks.Webhook(SECRET)
     try:
-        with httpx.Client(base_url=server.url, timeout=30) as client:
+        with server.client() as client:
             r = client.post("/v1/jobs", json={"series": series_json(simulated(3)), "config": {},
                                               "callback_url": receiver.url})
             assert r.status_code == 202, r.text
@@ -80,10 +80,11 @@ def test_callbacks_are_refused_without_a_secret_or_to_private_addresses(tmp_path
     from app_helpers import NullExecutor
 
     body = {"series": series_json(simulated(1)), "config": {}, "callback_url": "http://127.0.0.1:9/hook"}
-    for settings, reason in ((Settings(database_url=f"sqlite:///{tmp_path / 'a.sqlite3'}", workers=1), "not enabled"),
-                             (Settings(database_url=f"sqlite:///{tmp_path / 'b.sqlite3'}", workers=1,
+    for settings, reason in ((Settings(database_url=f"sqlite:///{tmp_path / 'a.sqlite3'}", workers=1,
+                                       auth="disabled"), "not enabled"),
+                             (Settings(database_url=f"sqlite:///{tmp_path / 'b.sqlite3'}", workers=1, auth="disabled",
                                        webhook_secret=SECRET), "private")):
-        with TestClient(create_app(settings, executor=NullExecutor())) as client:
+        with TestClient(create_app(settings, executor=NullExecutor()), base_url="http://127.0.0.1") as client:
             doc = assert_problem(client.post("/v1/jobs", json=body), 422, "callback_url")
             assert reason in doc["errors"][0]["reason"]
             doc = assert_problem(client.post("/v1/batches", json={"jobs": [body]}), 422, "jobs[0].callback_url")

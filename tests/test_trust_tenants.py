@@ -112,7 +112,10 @@ def test_another_tenants_ids_are_not_found(app_client):
     bid = a.post("/v1/batches", json=[{"series_id": sid, "config_id": cid}]).json()["id"]
     b = auth(new_key(a.app, "tenant-b"))
     for url, field in [(f"/v1/series/{sid}", "id"), (f"/v1/model-configs/{cid}", "id"), (f"/v1/jobs/{jid}", "id"),
-                       (f"/v1/jobs/{jid}/result", "id"), (f"/v1/batches/{bid}", "id")]:
+                       (f"/v1/jobs/{jid}/result", "id"), (f"/v1/batches/{bid}", "id"),
+                       (f"/v1/jobs/{jid}/plot.svg", "id"), (f"/v1/jobs/{jid}/plot.png", "id"),
+                       (f"/v1/jobs/{jid}/report", "id"), (f"/v1/batches/{bid}/report", "id"),
+                       (f"/v1/batches/{bid}/results", "id"), (f"/v1/batches/{bid}/results.csv", "id")]:
         assert_problem(a.get(url, headers=b), 404, field)
     assert_problem(a.delete(f"/v1/jobs/{jid}", headers=b), 404, "id")
     assert_problem(a.delete(f"/v1/series/{sid}", headers=b), 404, "id")
