@@ -201,7 +201,7 @@ def test_fhir_refuses_the_csv_only_options(app_client):
 
 
 def test_fhir_not_json_is_a_400(app_client):
-    assert_problem(_post(app_client, "/v1/series", b"{not json", FHIR), 400, "fhir")
+    assert_problem(_post(app_client, "/v1/series", b"{not json", FHIR), 400, "body")  # as on every JSON route
     assert_problem(_post(app_client, "/v1/series", b'{"resourceType": "Patient"}', FHIR), 422, "resourceType")
 
 

@@ -19,7 +19,7 @@ def test_openapi_documents_problem_details_and_both_bodies():
     batch_body = doc["paths"]["/v1/batches"]["post"]["requestBody"]["content"]
     assert {"application/json", "text/csv", "application/fhir+json", "multipart/form-data"} <= set(batch_body)
     form = batch_body["multipart/form-data"]["schema"]["properties"]
-    query = {p["name"] for p in doc["paths"]["/v1/series"]["post"]["parameters"]}
+    query = {p["name"] for p in doc["paths"]["/v1/series"]["post"]["parameters"] if p["in"] == "query"}
     assert {"time_column", "value_column", "subject_column", "timezone", "time_format", "unit", "resample",
             "artefacts"} <= query <= set(form)
     assert "application/problem+json" in doc["paths"]["/v1/jobs/{job_id}"]["get"]["responses"]["404"]["content"]

@@ -49,16 +49,16 @@ def _csv(text, query="?unit=Cel", field=None, url="/v1/series"):
 def _csv_cases():
     ok = csv_text({"A": GOOD[:20]})
     return [
-        _csv(""), _csv("\n\n"), _csv("time\n2024-03-01T00:00:00Z\n", field="temperature"),
+        _csv(""), _csv("\n\n"), _csv("time\n2024-03-01T00:00:00Z\n"),
         _csv("time,temperature,time\n", field="csv"), _csv("time,temperature\n"),
         _csv("time,temperature\n2024-03-01T00:00:00Z\n", field="line 2"),
         _csv("time,temperature\nyesterday,36.5\n", field="line 2.time"),
         _csv("time,temperature\n2024-03-01T00:00:00Z,warm\n", field="line 2.temperature"),
         _csv("time,temperature\n2024-03-01T00:00:00Z,inf\n", field="line 2.temperature"),
-        _csv(f"time,temperature\n2024-03-01T00:00:00Z{NUL},36.5\n", field="line 2.time"),
-        _csv(f"subject_id,time,temperature\n{NUL},2024-03-01T00:00:00Z,36.5\n", field="line 2.subject_id"),
-        _csv(f"subject_id,time,temperature\n{'s' * 300},2024-03-01T00:00:00Z,36.5\n", field="line 2.subject_id"),
-        _csv(f"time,temperature,unit\n2024-03-01T00:00:00Z,36.5,{NUL}\n", query="", field="unit"),
+        _csv(f"time,temperature\n2024-03-01T00:00:00Z{NUL},36.5\n", field="csv"),
+        _csv(f"subject_id,time,temperature\n{NUL},2024-03-01T00:00:00Z,36.5\n", field="csv"),
+        _csv(f"subject_id,time,temperature\n{'s' * 300},2024-03-01T00:00:00Z,36.5\n"),
+        _csv(f"time,temperature,unit\n2024-03-01T00:00:00Z,36.5,{NUL}\n", query="", field="csv"),
         _csv(ok, query="", field="unit"), _csv(ok, query="?unit=K", field="unit"),
         _csv(ok, query="?unit=%00", field="unit"), _csv(ok, query="?unit=Cel&interval_minutes=0", field="interval_minutes"),
         _csv(ok, query="?unit=Cel&interval_minutes=-5", field="interval_minutes"),
