@@ -88,10 +88,6 @@ class Settings(BaseSettings):
                       max_slots_per_sample=self.max_slots_per_sample)
 
 
-        return IngestRules(tolerance=self.sampling_tolerance, max_slots=self.max_slots_per_series,
-                           max_slots_per_sample=self.max_slots_per_sample)
-
-
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:
     """The process-wide settings (read once from the environment)."""

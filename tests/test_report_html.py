@@ -11,7 +11,7 @@ import pytest
 
 import aqf
 from app.domain.configs import parse_config_json
-from app.domain.ingest import IngestRules, parse_series_json
+from app.domain.ingest import parse_series_json
 from app.domain.jobs import run_job
 from app.render import cohort_report_html, diagnostics, job_report_html
 
@@ -24,7 +24,7 @@ def make_series(seed: int, subject: str, *, gaps: bool = False, n: int = 576) ->
         z[100:160] = np.nan
     return parse_series_json({"subject_id": subject, "start": "2026-03-02T00:00:00+01:00", "interval_minutes": 5,
                               "unit": "Cel", "values": [None if not np.isfinite(v) else round(float(v), 3) for v in z]},
-                             rules=IngestRules())
+                             tolerance=0.1)
 
 
 def make_result(series: dict, config: dict) -> dict:
