@@ -14,6 +14,7 @@ import numpy as np
 
 from ._kernels import ud_filter_fast, window_residuals
 from .observability import observability_structure
+from .smoother import ud_rts_smoother
 
 __all__ = ["warmup"]
 
@@ -21,7 +22,7 @@ __all__ = ["warmup"]
 def warmup(all_sizes: bool = False) -> float:
     """Compile (first run on a machine) or load from the cache (later runs) the kernels.
 
-    Covers everything the 4dDRCM uses; ``all_sizes`` also the generic-size filter kernel
+    Covers everything the 4dDRCM uses (filter, AQF windows, smoother, R estimated); ``all_sizes`` also the generic-size filter kernel
     (other model families, ~10-20 s more on a cold cache). Returns the seconds it took.
     Workers call this when they start so that no request pays the latency (see
     docs/performance.md for cold-compile and cache-load times).
@@ -38,6 +39,7 @@ def warmup(all_sizes: bool = False) -> float:
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))
         window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
+    ud_rts_smoother(S, run, z, compiled=True)  # estimate(smooth=True): the per-day answers
     # the same with the measurement noise as a third parameter (its own constant-size kernel)
     noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
     ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)
