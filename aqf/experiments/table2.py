@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..options import DEFAULT_OPTIMIZER
+
 THETA_TRUE = np.array([0.01, 0.3])
 U_STAR = 36.0
 N_DAY = 288
@@ -67,7 +69,7 @@ class Config:
     round_to: float | None = None
 
     def label(self) -> str:
-        opt = self.optimizer or {"aqf": "least_squares", "mle": "scoring"}[self.method]
+        opt = self.optimizer or DEFAULT_OPTIMIZER[self.method]
         s = self.search or "none"
         extra = f" burn_in={self.burn_in}" if self.burn_in else ""
         extra += " day2=restart" if self.day2 == "restart" else ""
@@ -268,7 +270,7 @@ def markdown_tables(results: list[tuple[Config, dict]]) -> str:
         "|" + "---|" * 17,
     ]
     for cfg, s in results:
-        opt = cfg.optimizer or {"aqf": "least_squares", "mle": "scoring"}[cfg.method]
+        opt = cfg.optimizer or DEFAULT_OPTIMIZER[cfg.method]
         search = (cfg.search or "none") + (f", burn_in={cfg.burn_in}" if cfg.burn_in else "")
         search += ", day-2 restart" if cfg.day2 == "restart" else ""
         search += noise_tag(cfg)
@@ -284,7 +286,7 @@ def markdown_tables(results: list[tuple[Config, dict]]) -> str:
         "|" + "---|" * 12,
     ]
     for cfg, s in results:
-        opt = cfg.optimizer or {"aqf": "least_squares", "mle": "scoring"}[cfg.method]
+        opt = cfg.optimizer or DEFAULT_OPTIMIZER[cfg.method]
         out.append(
             f"| {cfg.method} | {opt} | {cfg.prior} | {cfg.search or 'none'}{noise_tag(cfg)} | {s['theta_median'][0]:.4f} | "
             f"{s['theta_median'][1]:.3f} | {s['theta_sd'][0]:.4f} ({s['theta_sd_robust'][0]:.4f}) | "
