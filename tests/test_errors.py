@@ -160,6 +160,12 @@ def test_burn_in_longer_than_series():
         ({"prior": "paper"}, "prior", InputError),  # "paper" needs u_star
         ({"x0bar": np.zeros(4), "Pi0": -np.eye(4)}, "Pi0", aqf.NotPositiveDefiniteError),
         ({"x0bar": np.zeros(3), "Pi0": np.eye(4)}, "x0bar", InputError),
+        ({"tau": 1e308}, "tau", InputError),  # 2 pi tau / period: no longer a meaningful angle
+        ({"tau": float("inf")}, "tau", InputError),
+        ({"tau": float("nan")}, "tau", InputError),
+        ({"period": 5e-324}, "period", InputError),  # 2 pi / period overflows
+        ({"period": float("inf")}, "period", InputError),
+        ({"period": float("nan")}, "period", InputError),
     ],
 )
 def test_model_construction_errors(kwargs, field, cls):
@@ -203,3 +209,13 @@ def test_window_check_independent_of_min_samples():
         aqf.prepare(model, Z[:3])
     _check(exc, SeriesTooShortError, "z")
     assert np.isfinite(aqf.aqf_value(model, THETA_TRUE, Z[:4]))
+
+
+@pytest.mark.parametrize("kwargs,field", [({"tau": 1e308}, "tau"), ({"tau": float("inf")}, "tau"),
+                                          ({"period": float("nan")}, "period"), ({"period": 5e-324}, "period"),
+                                          ({"tau": 1e308, "harmonics": 3}, "tau"), ({"tau": 2e9, "harmonics": 12}, "tau")])
+def test_harmonic_model_huge_tau_or_period_names_the_field(kwargs, field):
+    """aqf.Drcm: the rotation of every harmonic must be a finite, meaningful angle."""
+    with pytest.raises(InputError) as exc:
+        aqf.Drcm(**kwargs)
+    assert exc.value.field == field and field in str(exc.value)

@@ -35,7 +35,7 @@ from scipy.optimize import minimize_scalar
 from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout
 from ..ud import ud_factor
-from .drcm4 import Drcm4
+from .drcm4 import _DEGENERATE_SIN, Drcm4
 from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
 __all__ = ["Drcm", "DAY_MINUTES"]
@@ -119,8 +119,11 @@ class Drcm:
 
     def _check_harmonics_observable(self) -> None:
         angles = [k * self.base.omega * self.tau for k in range(1, self.harmonics + 1)]
+        if not math.ulp(angles[-1]) < _DEGENERATE_SIN:  # the test below needs the angle known to that
+            raise InputError(f"tau = {self.tau!r} is too large for period = {self.period!r}: the rotation of "
+                             f"harmonic {self.harmonics} per sample is not a number known to 1e-9 rad", field="tau")
         for k, a in enumerate(angles, start=1):
-            if abs(math.sin(a)) < 1e-9:
+            if abs(math.sin(a)) < _DEGENERATE_SIN:
                 raise UnobservableError(
                     f"harmonic {k}: tau = {self.tau} is a multiple of period/(2 {k}); the rotation at "
                     f"period/{k} is degenerate (det W = 0)",

@@ -39,6 +39,10 @@ _R_MAX = 1.0
 _R_CANDIDATE_FACTORS = (0.25, 4.0)
 
 
+#: |sin(omega tau)| below which the rotation per sample counts as degenerate (det W = 0).
+_DEGENERATE_SIN = 1e-9
+
+
 def _weights(*w: float) -> np.ndarray:
     arr = np.array(w)
     arr.setflags(write=False)
@@ -116,7 +120,8 @@ class Drcm4:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be a positive finite number, got {value!r}", field=name)
-        if abs(math.sin(2 * math.pi * self.tau / self.period)) < 1e-9:
+        self._check_rotation_finite()
+        if abs(math.sin(self.omega * self.tau)) < _DEGENERATE_SIN:
             raise UnobservableError(
                 f"tau = {self.tau} is a multiple of period/2 = {self.period / 2}: the circadian "
                 "rotation is degenerate and det W = 0 (eq. 6-7)",
@@ -151,6 +156,18 @@ class Drcm4:
             object.__setattr__(self, "Pi0", Pi0)
         if self.stationary_deviation is None:
             object.__setattr__(self, "stationary_deviation", prior in ("paper", "auto"))
+
+    def _check_rotation_finite(self) -> None:
+        """The rotation of eq. 6 needs omega = 2 pi / period finite and the angle per sample
+        omega tau known to better than the degeneracy tolerance :data:`_DEGENERATE_SIN`
+        (its float spacing math.ulp below it, i.e. tau / period below about 7e5): a
+        subnormal period or a huge tau gives an overflow or an angle that is rounding noise."""
+        if not math.isfinite(self.omega):
+            raise InputError(f"period = {self.period!r} is too small: 2 pi / period overflows", field="period")
+        angle = self.omega * self.tau
+        if not (math.isfinite(angle) and math.ulp(angle) < _DEGENERATE_SIN):
+            raise InputError(f"tau = {self.tau!r} is too large for period = {self.period!r}: the rotation per "
+                             "sample 2 pi tau / period is not a number known to 1e-9 rad", field="tau")
 
     # -- parameters ---------------------------------------------------------------------
     @property
