@@ -9,6 +9,8 @@ import re
 
 from pydantic import AwareDatetime, BaseModel, BeforeValidator, ConfigDict, Field
 
+from aqf.fitwarnings import CODES as WARNING_CODES
+
 from .store.base import JobStatus
 
 #: Longest subject id a series keeps (an upload's longer ids are refused per subject).
@@ -213,8 +215,13 @@ class ModelConfigCreate(_In):
     model: Literal["drcm4"] = "drcm4"
     tau: Minutes | None = Field(default=None, description="minutes; the series interval when absent")
     period: Minutes = Field(default=1440.0, description="circadian period, minutes")
-    R: PositiveFinite | None = Field(default=None, description="measurement noise variance, Cel^2")
-    noise_std: PositiveFinite | None = Field(default=None, description="measurement noise std, Cel (R = std^2)")
+    noise: Literal["estimate", "fixed"] | None = Field(
+        default=None, description='"estimate": the noise variance R is a parameter of the fit, reported as '
+                                  'theta.noise_std (the default when neither R nor noise_std is given); "fixed": '
+                                  "R or noise_std, the paper's R = 0.125^2 when neither is given")
+    R: PositiveFinite | None = Field(default=None, description="measurement noise variance, Cel^2 (fixes the noise)")
+    noise_std: PositiveFinite | None = Field(
+        default=None, description="measurement noise std, Cel (R = std^2; fixes the noise)")
     prior: Literal["auto", "diffuse", "paper", "explicit"] = "auto"
     u_star: FiniteFloat | None = Field(default=None, description="daily mean of the 'paper' prior, Cel (36.0)")
     x0bar: list[FiniteFloat] | None = Field(default=None, min_length=4, max_length=4,
@@ -237,12 +244,14 @@ class ModelConfigCreate(_In):
         extra="forbid",
         populate_by_name=True,
         json_schema_extra={
-            # R or noise_std, not both; x0bar and Pi0 with prior "explicit" only (and required there);
-            # u_star with prior "paper" only
+            # R or noise_std, not both, and neither with noise "estimate"; x0bar and Pi0 with prior
+            # "explicit" only (and required there); u_star with prior "paper" only
             # (a field given as null counts as absent)
             "not": {"required": ["R", "noise_std"],
                     "properties": {"R": {"type": "number"}, "noise_std": {"type": "number"}}},
             "allOf": [
+                {"if": {"properties": {"noise": {"const": "estimate"}}, "required": ["noise"]},
+                 "then": {"properties": {"R": {"type": "null"}, "noise_std": {"type": "null"}}}},
                 {"if": {"properties": {"prior": {"const": "explicit"}}, "required": ["prior"]},
                  "then": {"required": ["x0bar", "Pi0"],
                           "properties": {"x0bar": {"type": "array"}, "Pi0": {"type": "array"}}},
@@ -369,6 +378,8 @@ class ThetaPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: float | None = Field(alias="lambda")
     sigma: float | None
+    noise_std: float | None = Field(default=None, description='the measurement noise std sqrt(R), Cel (only when '
+                                                              '"noise" is "estimate")')
     drift: float | None = Field(default=None, description="the drifting daily mean's std of change per day, Cel "
                                                           "(only for that model)")
 
@@ -377,7 +388,13 @@ class BoolPair(BaseModel):
     model_config = ConfigDict(populate_by_name=True)
     lambda_: bool = Field(alias="lambda")
     sigma: bool
+    noise_std: bool | None = Field(default=None, description="true also on the floor the data's resolution sets")
     drift: bool | None = None
+
+
+class FitWarningPublic(BaseModel):
+    code: Literal[WARNING_CODES] = Field(description="stable, for programs")  # type: ignore[valid-type]
+    message: str = Field(description="for a person")
 
 
 class Track(BaseModel):
@@ -509,6 +526,9 @@ class ResultPublic(BaseModel):
     scale_calibrated: bool = Field(
         default=False, description="AQF only: sigma was not identified by the AQF and was fixed by the "
                                    "innovation scale (see message)")
+    warnings: list[FitWarningPublic] = Field(
+        default_factory=list, description="what to know before trusting this fit; a fit with warnings still "
+                                          "succeeded")
     identification_samples: int
     n_samples: int
     model: dict[str, Any]

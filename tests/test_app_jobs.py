@@ -23,6 +23,8 @@ EXPLICIT = {"prior": "explicit", "x0bar": [0.5, -0.5, 0.0, 36.0],
     ({}, {}, {}),
     ({"prior": "paper"}, {"prior": "paper", "u_star": 36.0}, {}),
     ({"prior": "diffuse", "noise_std": 0.1}, {"prior": "diffuse", "R": 0.01}, {}),
+    ({"noise": "fixed"}, {"R": 0.125**2}, {}),
+    ({"R": 0.0004, "method": "mle"}, {"R": 0.0004}, {"method": "mle"}),
     (EXPLICIT, {"prior": "explicit", "x0bar": np.array(EXPLICIT["x0bar"]), "Pi0": np.array(EXPLICIT["Pi0"], float)}, {}),
     ({"method": "mle"}, {}, {"method": "mle"}),
     ({"optimizer": "lbfgsb", "theta0": {"lambda": 1e-3, "sigma": 0.1},
@@ -36,11 +38,26 @@ def test_run_job_equals_aqf(cfg, model_kw, fit_kw):
     config = parse_config_json({"identification_window": "first 24 h", **cfg})
     res = run_job(series, config)
     json.dumps(res, allow_nan=False)
-    model = aqf.Drcm4(**{"tau": 5.0, "period": 1440.0, "R": 0.125**2, "prior": "auto", **model_kw})
+    # the service's default: the noise estimated (theta = lambda, sigma, R) unless the config fixes it
+    model = aqf.Drcm4(**{"tau": 5.0, "period": 1440.0, "R": "estimate", "prior": "auto", **model_kw})
     z = np.array([np.nan if v is None else v for v in values])
-    fit = aqf.identify(model, z[:288], **{"theta0": (1e-4, 1e-4), **fit_kw})
+    if model.estimates_noise and "theta0" in fit_kw:  # R's start and bounds: the model's, on this series
+        resolved = model.prior_for("aqf", z[:288])
+        fit_kw = {**fit_kw, "theta0": fit_kw["theta0"] + (resolved.default_theta0()[2],),
+                  "bounds": fit_kw["bounds"] + (tuple(resolved.default_bounds()[2]),)}
+    fit = aqf.identify(model, z[:288], **fit_kw)
     est = aqf.estimate(model, fit.theta, z, start=START)
-    np.testing.assert_allclose([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta, rtol=1e-9)
+    np.testing.assert_allclose([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta[:2], rtol=1e-9)
+    if model.estimates_noise:
+        R, se_R = fit.theta[2], fit.std_errors[2]
+        np.testing.assert_allclose(res["theta"]["noise_std"], np.sqrt(R), rtol=1e-9)
+        np.testing.assert_allclose(res["std_errors"]["noise_std"], se_R / (2 * np.sqrt(R)), rtol=1e-9)
+        assert res["on_bound"]["noise_std"] == bool(fit.on_bound[2])
+        assert res["model"]["noise"] == "estimate" and res["model"]["R"] is None
+    else:
+        assert "noise_std" not in res["theta"] and res["model"]["noise"] == "fixed"
+        assert res["model"]["R"] == pytest.approx(model_kw["R"], rel=1e-12)
+    assert res["warnings"] == [w.as_dict() for w in fit.warnings]
     np.testing.assert_allclose(res["daily_mean"]["track"]["values"], est.daily_mean, rtol=1e-9)
     np.testing.assert_allclose(res["circadian"]["curve"], est.curve, rtol=1e-9)
     assert res["circadian"]["acrophase_clock"] == est.acrophase_clock
@@ -55,7 +72,7 @@ def test_run_job_reports_the_smoother_and_the_days():
     series = parse_series_json(series_json(values, start=START), tolerance=0.1)
     res = run_job(series, parse_config_json({}))
     json.dumps(res, allow_nan=False)
-    model = aqf.Drcm4()
+    model = aqf.Drcm4(R="estimate")
     z = np.array(values, dtype=float)
     fit = aqf.identify(model, z)
     est = aqf.estimate(model, fit.theta, z, start=START, smooth=True, tau=5.0)
@@ -83,9 +100,10 @@ def test_run_job_with_two_harmonics_equals_aqf():
     values: list = simulated(seed=45, n=600)
     series = parse_series_json(series_json(values, start=START), tolerance=0.1)
     res = run_job(series, parse_config_json({"harmonics": 2}))
-    model = aqf.Drcm(harmonics=2)
+    model = aqf.Drcm(harmonics=2, R="estimate")
     fit = aqf.identify(model, np.array(values))
-    np.testing.assert_allclose([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta, rtol=1e-9)
+    np.testing.assert_allclose([res["theta"][k] for k in ("lambda", "sigma")], fit.theta[:2], rtol=1e-9)
+    np.testing.assert_allclose(res["theta"]["noise_std"], np.sqrt(fit.theta[2]), rtol=1e-9)
     assert res["model"]["harmonics"] == 2 and res["model"]["name"] == "drcm" and res["model_choice"] is None
 
 
@@ -109,3 +127,49 @@ def test_harmonics_out_of_range_is_a_422_naming_the_field(bad):
         parse_config_json({"harmonics": bad})
     assert err.value.status == 422
     assert [e["field"] for e in err.value.errors] == ["harmonics"]
+
+
+def test_noise_config_rules():
+    """Neither R nor noise_std: estimated; either one, or "fixed": fixed; "estimate" with a value: 422."""
+    from app.problems import ProblemError
+
+    assert parse_config_json({})["noise"] == "estimate" and parse_config_json({})["R"] is None
+    assert parse_config_json({"noise_std": 0.02})["noise"] == "fixed"
+    assert parse_config_json({"R": 0.0004})["R"] == 0.0004
+    fixed = parse_config_json({"noise": "fixed"})
+    assert fixed["noise"] == "fixed" and fixed["R"] == 0.125**2
+    for given in ({"R": 0.01}, {"noise_std": 0.1}):
+        with pytest.raises(ProblemError) as e:
+            parse_config_json({"noise": "estimate", **given}, prefix="config")
+        assert e.value.status == 422 and [x["field"] for x in e.value.errors] == ["config.noise"]
+
+
+def test_a_stored_config_without_noise_keeps_its_R():
+    """A config normalized before the noise could be estimated holds R and no "noise": fixed."""
+    from app.domain.configs import model_arguments
+
+    stored = {k: v for k, v in parse_config_json({"R": 0.0004}).items() if k != "noise"}
+    assert model_arguments(stored, interval=5.0)["R"] == 0.0004
+
+
+def test_a_converged_fit_with_warnings_lists_them():
+    """Data of a clinical probe (R = 0.02^2) fitted with the paper's R = 0.125^2: the innovations
+    are not white (the library's own test measures it in 18 of 20 seeds); with the noise
+    estimated (the default) the same series gives no such warning. Both fits succeed."""
+    model = aqf.Drcm4(R=0.02**2, u_star=36.0)
+    values = [float(v) for v in aqf.simulate(model, theta=(0.01, 0.3), n=576, seed=3)]
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    wrong = run_job(series, parse_config_json({"R": 0.125**2}))
+    json.dumps(wrong, allow_nan=False)
+    assert wrong["converged"]
+    assert "innovations_not_white" in [w["code"] for w in wrong["warnings"]]
+    assert all(set(w) == {"code", "message"} and w["message"] for w in wrong["warnings"])
+    estimated = run_job(series, parse_config_json({}))
+    assert "noise_std" in estimated["theta"]
+    assert "innovations_not_white" not in [w["code"] for w in estimated["warnings"]]
+
+
+def test_a_short_series_warns_that_the_rhythm_is_extrapolated():
+    series = parse_series_json(series_json(simulated(seed=5, n=144), start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({}))
+    assert "shorter_than_one_period" in [w["code"] for w in res["warnings"]]

@@ -4,8 +4,15 @@ The normalized config (what the store keeps and the worker receives) is plain da
 ``ModelConfigCreate`` dumped by alias, with the defaults filled in except ``tau``, which
 is the series interval when absent.
 
-Who checks what: the service checks the request format (one of R / noise_std, the prior's
-companions x0bar / Pi0 / u_star, the identification window's syntax); :mod:`aqf` judges
+The measurement noise: ``"noise": "estimate"`` (the default when the config gives neither
+``R`` nor ``noise_std``) makes R a parameter of the fit (``aqf.Drcm4(R="estimate")``);
+``"noise": "fixed"``, or giving ``R`` or ``noise_std``, keeps it fixed (the paper's 0.125^2
+when neither value is given). The normalized config holds ``noise`` and, when fixed, ``R``;
+a stored config without ``noise`` has its R and keeps it fixed.
+
+Who checks what: the service checks the request format (one of R / noise_std, neither with
+noise "estimate", the prior's companions x0bar / Pi0 / u_star, the identification window's
+syntax); :mod:`aqf` judges
 everything about the model and the fit (:class:`aqf.Drcm4` and
 :func:`aqf.check_fit_options`), and :func:`map_aqf_error` names its ``field`` the way the
 request spells it. One rule the library does not make yet is kept here, clearly named:
@@ -75,6 +82,10 @@ def request_format_errors(cfg: ModelConfigCreate, *, prefix: str = "") -> list[d
     errors: list[dict[str, str]] = []
     if cfg.R is not None and cfg.noise_std is not None:
         errors.append(field_error(f"{p}noise_std", "give either R or noise_std, not both"))
+    if cfg.noise == "estimate" and (cfg.R is not None or cfg.noise_std is not None):
+        given = "R" if cfg.R is not None else "noise_std"
+        errors.append(field_error(f"{p}noise", f"noise 'estimate' goes without {given} (R and noise_std fix the "
+                                               "noise: give \"noise\": \"fixed\" or leave noise out)"))
     if cfg.prior == "explicit":
         for name, what in (("x0bar", "the prior mean"), ("Pi0", "the prior covariance")):
             if getattr(cfg, name) is None:
@@ -108,7 +119,7 @@ def model_arguments(config: dict[str, Any], *, interval: float) -> dict[str, Any
     kw: dict[str, Any] = {
         "tau": float(config.get("tau") or interval),
         "period": float(config.get("period") or 1440.0),
-        "R": float(config.get("R") or DEFAULT_R),
+        "R": "estimate" if estimates_noise(config) else float(config.get("R") or DEFAULT_R),
         "prior": config.get("prior") or "auto",
     }
     if kw["prior"] == "paper":
@@ -117,6 +128,11 @@ def model_arguments(config: dict[str, Any], *, interval: float) -> dict[str, Any
         kw["x0bar"] = np.asarray(config["x0bar"], dtype=float)
         kw["Pi0"] = np.asarray(config["Pi0"], dtype=float)
     return kw
+
+
+def estimates_noise(config: dict[str, Any]) -> bool:
+    """Whether a normalized config makes the measurement noise a parameter of the fit."""
+    return config.get("noise") == "estimate"
 
 
 #: The candidates of ``"harmonics": "auto"``: these numbers of harmonics, and one harmonic with
@@ -144,15 +160,28 @@ def candidate_models(config: dict[str, Any], *, interval: float) -> list[aqf.Drc
     ]
 
 
-def fit_options(config: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of :func:`aqf.identify` (and :func:`aqf.check_fit_options`) for a normalized config."""
+def fit_options(config: dict[str, Any], model: aqf.Drcm) -> dict[str, Any]:
+    """Keyword arguments of :func:`aqf.identify` (and :func:`aqf.check_fit_options`) for a
+    normalized config and the model it fits.
+
+    theta0 and bounds run over ``model.param_names``: the config's value where it names the
+    parameter (lambda, sigma), the model's default for the others (an estimated R, the
+    drift). Pass the model resolved on the data (``model.prior_for(...)``) so that the
+    default bounds of R start at the floor of the data's resolution.
+    """
     th = config.get("theta0") or {"lambda": DEFAULT_THETA0[0], "sigma": DEFAULT_THETA0[1]}
-    b = config.get("bounds")
+    given_bounds = config.get("bounds")
+    theta0 = np.array(model.default_theta0(), dtype=float)
+    bounds = np.array(model.default_bounds(), dtype=float)
+    for i, name in enumerate(model.param_names):
+        theta0[i] = th.get(name, theta0[i])
+        if given_bounds is not None and name in given_bounds:
+            bounds[i] = given_bounds[name]
     return {
-        "theta0": (float(th["lambda"]), float(th["sigma"])),
+        "theta0": tuple(map(float, theta0)),
         "method": config.get("method") or "aqf",
         "optimizer": config.get("optimizer"),
-        "bounds": None if b is None else (tuple(map(float, b["lambda"])), tuple(map(float, b["sigma"]))),
+        "bounds": None if given_bounds is None else tuple(tuple(map(float, b)) for b in bounds),
     }
 
 
@@ -165,7 +194,7 @@ def _parameter_at_fault(model: aqf.Drcm4, options: dict[str, Any], field: str) -
     """
     default_bounds = np.asarray(model.default_bounds(), dtype=float)
     for i, name in enumerate(model.param_names):
-        theta0 = np.array(DEFAULT_THETA0, dtype=float)
+        theta0 = np.array(model.default_theta0(), dtype=float)
         theta0[i] = options["theta0"][i]
         bounds = default_bounds.copy()
         if options["bounds"] is not None:
@@ -192,7 +221,7 @@ def map_aqf_error(e: aqf.AqfError, config: dict[str, Any], *, prefix: str,
     if field == "R" and config.get("noise_std") is not None:
         field = "noise_std"
     elif field in ("theta0", "bounds") and model is not None:
-        name = _parameter_at_fault(model, fit_options(config), field)
+        name = _parameter_at_fault(model, fit_options(config, model), field)
         field = field if name is None else f"{field}.{name}"
     errors = [field_error(p + field, str(e))]
     return unobservable(errors) if isinstance(e, aqf.UnobservableError) else invalid(errors)
@@ -212,7 +241,7 @@ def check_with_aqf(config: dict[str, Any], *, interval: float | None, prefix: st
     except aqf.AqfError as e:
         raise map_aqf_error(e, config, prefix=prefix) from None
     try:
-        aqf.check_fit_options(model, **fit_options(config))
+        aqf.check_fit_options(model, **fit_options(config, model))
     except aqf.AqfError as e:
         raise map_aqf_error(e, config, prefix=prefix, model=model) from None
     return model
@@ -230,7 +259,9 @@ def normalize_config(cfg: ModelConfigCreate, *, prefix: str = "") -> dict[str, A
     d = cfg.model_dump(by_alias=True)
     if d["theta0"] is None:
         d["theta0"] = {"lambda": DEFAULT_THETA0[0], "sigma": DEFAULT_THETA0[1]}
-    if d["R"] is None:
+    if d["noise"] is None:
+        d["noise"] = "fixed" if cfg.R is not None or cfg.noise_std is not None else "estimate"
+    if d["noise"] == "fixed" and d["R"] is None:
         d["R"] = DEFAULT_R if cfg.noise_std is None else cfg.noise_std * cfg.noise_std  # inf, not OverflowError
     if d["prior"] == "paper" and d["u_star"] is None:
         d["u_star"] = DEFAULT_U_STAR

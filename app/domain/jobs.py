@@ -31,15 +31,14 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     z = series_array(series)
     n_id = window_samples(config, interval=interval, n_total=len(z))
     arguments = model_arguments(config, interval=interval)
-    options = fit_options(config)
     choice = None
     if config.get("harmonics", 1) == "auto":
         choice = aqf.compare(candidate_models(config, interval=interval), z[:n_id], method="mle")
         model = choice.chosen.model
     else:
         model = build_model(config, interval=interval)
-    if len(model.param_names) != len(options["theta0"]):  # the drifting mean: its own start and bounds
-        options = {**options, "theta0": None, "bounds": None}
+    # the defaults of the parameters the config does not name, on this series (the floor of R)
+    options = fit_options(config, model.prior_for("aqf", z[:n_id]))
     fit = aqf.identify(model, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval)
     document = result_document(fit=fit, estimate=est, model=model, model_arguments=arguments, fit_options=options,

@@ -30,6 +30,32 @@ def _pair(values: Any, names: tuple[str, ...], convert=_num) -> dict[str, Any]:
     return {name: convert(v) for name, v in zip(names, values)}
 
 
+#: How the result names an estimated measurement noise: its std sqrt(R), in Cel like sigma.
+NOISE_STD = "noise_std"
+
+
+def public_names(model: aqf.Drcm) -> tuple[str, ...]:
+    """The parameter names of the result: ``model.param_names``, the noise variance R shown as ``noise_std``."""
+    names = list(model.param_names)
+    if model.noise_parameter is not None:
+        names[model.noise_parameter] = NOISE_STD
+    return tuple(names)
+
+
+def public_values(model: aqf.Drcm, theta: Any, std_errors: Any = None) -> tuple[list[float], list[float] | None]:
+    """theta (and its standard errors) as the result shows them: an estimated R as the std
+    sqrt(R), its SE by the delta method, SE(sqrt R) = SE(R) / (2 sqrt R)."""
+    values = [float(v) for v in theta]
+    errors = None if std_errors is None else [float(v) for v in std_errors]
+    k = model.noise_parameter
+    if k is not None:
+        std = math.sqrt(values[k]) if values[k] >= 0 else math.nan
+        values[k] = std
+        if errors is not None:
+            errors[k] = errors[k] / (2.0 * std) if std > 0 else math.nan
+    return values, errors
+
+
 def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
     """"HH:MM" in UTC of a clock time given in minutes after midnight in the zone of ``start``
     (its UTC offset at the start: the offset the local acrophase is counted in)."""
@@ -54,14 +80,16 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
     (``acrophase_clock``, counted in the offset of the start) and in UTC.
     """
     w = estimate.whiteness
-    names = model.param_names
-    theta0 = fit_options["theta0"] if fit_options["theta0"] is not None else model.default_theta0()
+    names = public_names(model)
+    theta, std_errors = public_values(model, fit.theta, fit.std_errors)
+    theta0, _ = public_values(model, fit_options["theta0"] if fit_options["theta0"] is not None
+                              else model.default_theta0())
     acrophase = _num(estimate.acrophase_minutes)
     return {
         "unit": "Cel",
         "zone": zone,
-        "theta": _pair(fit.theta, names),
-        "std_errors": _pair(fit.std_errors, names),
+        "theta": _pair(theta, names),
+        "std_errors": _pair(std_errors, names),
         "method": str(fit.method),
         "optimizer": str(fit.optimizer),
         "objective": _num(fit.objective),
@@ -72,6 +100,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
         "message": str(fit.message),
         "on_bound": _pair(fit.on_bound, names, bool),
         "scale_calibrated": bool(fit.scale_calibrated),
+        "warnings": [warning.as_dict() for warning in fit.warnings],
         "identification_samples": int(identification_samples),
         "n_samples": len(times),
         "model": {
@@ -80,7 +109,8 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
             "drift": bool(model.drift),
             "tau": model_arguments["tau"],
             "period": model_arguments["period"],
-            "R": model_arguments["R"],
+            "noise": "estimate" if model.noise_parameter is not None else "fixed",
+            "R": None if model.noise_parameter is not None else model_arguments["R"],
             "prior": model_arguments["prior"],
             "theta0": _pair(theta0, names, float),
             "bounds": config.get("bounds"),
