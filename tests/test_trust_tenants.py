@@ -203,6 +203,32 @@ def test_delete_series_erases_what_is_derived_from_it(app_client, app_null_execu
     assert_problem(c.delete(f"/v1/series/{sid}"), 404)
 
 
+def test_delete_series_erases_the_stored_answers_and_webhooks_that_name_it(app_client):
+    """An idempotent POST's stored response holds the series' id and summary, a webhook
+    delivery the job's id: both go with the series; records about other data stay."""
+    from app.store.sql import idempotency_t, webhooks_t
+
+    c = app_client
+    store = c.app.state.store
+    posted = c.post("/v1/series", json=series_json(GOOD), headers={"Idempotency-Key": "series-1"})
+    sid = posted.json()["ids"][0]
+    cid = c.post("/v1/model-configs", json={}, headers={"Idempotency-Key": "config-1"}).json()["id"]
+    jid = c.post("/v1/jobs", json={"series_id": sid, "config_id": cid}, headers={"Idempotency-Key": "job-1"}).json()["id"]
+    bid = c.post("/v1/batches", json=[{"series_id": sid, "config_id": cid}],
+                 headers={"Idempotency-Key": "batch-1"}).json()["id"]
+    store.set_webhook(f"job:{jid}", "http://127.0.0.1:9/hook")
+    store.set_webhook(f"batch:{bid}", "http://127.0.0.1:9/hook")
+    store.set_webhook("job:0123456789abcdef0123456789abcdef", "http://127.0.0.1:9/hook")  # another job's
+    assert c.delete(f"/v1/series/{sid}").status_code == 204
+    with store.engine.connect() as conn:
+        keys = {r.key for r in conn.execute(idempotency_t.select())}
+        targets = {r.target for r in conn.execute(webhooks_t.select())}
+    assert keys == {"config-1"}
+    assert targets == {"job:0123456789abcdef0123456789abcdef"}
+    again = c.post("/v1/series", json=series_json(GOOD), headers={"Idempotency-Key": "series-1"})
+    assert again.status_code == 201 and again.json()["ids"][0] != sid  # a new request, not the erased answer
+
+
 def test_retention_purges_old_series(app_client):
     from datetime import datetime, timedelta, timezone
 

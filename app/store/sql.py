@@ -389,7 +389,7 @@ class SqlStore(JobStore):
             if c.execute(_owned(select(series_t.c.id).where(series_t.c.id == series_id), series_t,
                                 owner)).first() is None:
                 return None
-            return self._delete_series_where(c, series_t.c.id == series_id)
+            return self._delete_series_where(c, series_t.c.id == series_id, owner)
 
     def purge_before(self, cutoff: datetime) -> int:
         """Delete every series created before ``cutoff`` with its jobs and results, and expired idempotency
@@ -397,25 +397,37 @@ class SqlStore(JobStore):
         with self.engine.begin() as c:
             n = int(c.execute(select(func.count()).select_from(series_t)
                               .where(series_t.c.created_at < cutoff)).scalar_one())
-            self._delete_series_where(c, series_t.c.created_at < cutoff)
+            self._delete_series_where(c, series_t.c.created_at < cutoff, None)
             c.execute(delete(idempotency_t).where(idempotency_t.c.expires_at < utcnow()))
         return n
 
     @staticmethod
-    def _delete_series_where(c: Any, condition: Any) -> list[str]:
-        series_ids = select(series_t.c.id).where(condition).scalar_subquery()
-        job_ids = [r[0] for r in c.execute(select(jobs_t.c.id).where(jobs_t.c.series_id.in_(series_ids)))]
-        batch_ids = {r[0] for r in c.execute(select(jobs_t.c.batch_id).where(jobs_t.c.series_id.in_(series_ids),
+    def _delete_series_where(c: Any, condition: Any, owner: str | None) -> list[str]:
+        """Delete the series matching ``condition``, their jobs and results, the batches left
+        without jobs, the webhook deliveries of those jobs and batches, and the stored
+        responses of idempotent POSTs that name any of them (a replay would show the erased
+        series' id and summary; the POST is then a new request)."""
+        series_ids = [r[0] for r in c.execute(select(series_t.c.id).where(condition))]
+        if not series_ids:
+            return []
+        matching = select(series_t.c.id).where(condition).scalar_subquery()
+        jobs_of_series = select(jobs_t.c.id).where(jobs_t.c.series_id.in_(matching))
+        job_ids = [r[0] for r in c.execute(jobs_of_series)]
+        batch_ids = {r[0] for r in c.execute(select(jobs_t.c.batch_id).where(jobs_t.c.series_id.in_(matching),
                                                                              jobs_t.c.batch_id.is_not(None)))}
         for table in DERIVED_FROM_JOBS:
-            c.execute(delete(table).where(table.c.job_id.in_(select(jobs_t.c.id)
-                                                              .where(jobs_t.c.series_id.in_(series_ids)))))
-        c.execute(delete(jobs_t).where(jobs_t.c.series_id.in_(series_ids)))
+            c.execute(delete(table).where(table.c.job_id.in_(jobs_of_series)))
+        c.execute(delete(jobs_t).where(jobs_t.c.series_id.in_(matching)))
         c.execute(delete(series_t).where(condition))
-        if batch_ids:  # a batch left without jobs goes too
-            c.execute(delete(batches_t).where(batches_t.c.id.in_(batch_ids),
-                                              ~select(jobs_t.c.id).where(jobs_t.c.batch_id == batches_t.c.id)
-                                              .exists()))
+        emptied = [r[0] for r in c.execute(select(batches_t.c.id).where(
+            batches_t.c.id.in_(batch_ids), ~select(jobs_t.c.id).where(jobs_t.c.batch_id == batches_t.c.id).exists()))
+        ] if batch_ids else []
+        if emptied:  # a batch left without jobs goes too
+            c.execute(delete(batches_t).where(batches_t.c.id.in_(emptied)))
+        targets = [f"job:{j}" for j in job_ids] + [f"batch:{b}" for b in emptied]
+        for chunk in range(0, len(targets), _IN_CHUNK):
+            c.execute(delete(webhooks_t).where(webhooks_t.c.target.in_(targets[chunk:chunk + _IN_CHUNK])))
+        _delete_responses_naming(c, set(series_ids) | set(job_ids) | set(emptied), owner)
         return job_ids
 
     # ------------------------------------------------------------------ API keys
@@ -485,6 +497,23 @@ class SqlStore(JobStore):
 
 #: Tables keyed by a job id that go when their job goes (erasure, retention).
 DERIVED_FROM_JOBS: tuple[Table, ...] = (results_t,)
+
+#: Most values in one SQL IN list (SQLite's limit of bound parameters is 32766).
+_IN_CHUNK = 1000
+#: A record id of :func:`new_id` as it appears in a stored response body.
+_ID_IN_BODY = re.compile(rb"[0-9a-f]{32}")
+
+
+def _delete_responses_naming(c: Any, ids: set[str], owner: str | None) -> None:
+    """Delete the idempotency records (of ``owner``; None: all) whose stored response names one of ``ids``."""
+    q = select(idempotency_t.c.owner, idempotency_t.c.key, idempotency_t.c.body).where(
+        idempotency_t.c.body.is_not(None))
+    if owner is not None:
+        q = q.where(idempotency_t.c.owner == owner)
+    wanted = {i.encode("ascii") for i in ids}
+    stale = [(r.owner, r.key) for r in c.execute(q) if wanted.intersection(_ID_IN_BODY.findall(bytes(r.body)))]
+    for record_owner, key in stale:
+        c.execute(delete(idempotency_t).where(idempotency_t.c.owner == record_owner, idempotency_t.c.key == key))
 
 
 def _owned(query: Any, table: Table, owner: str | None) -> Any:
