@@ -140,6 +140,15 @@ def _report_not_fitted(rejected: list) -> None:
         sys.stderr.write(f"aqf fit: {label} not fitted: {r.problem.detail}\n")
 
 
+def _report_warnings(results: list[dict[str, Any]]) -> None:
+    """A fit's warnings on stderr (the JSON on stdout carries them too): a person reads them."""
+    for result in results:
+        subject = result.get("subject_id")
+        label = "" if subject is None else f" (subject {subject!r})"
+        for warning in result.get("warnings") or []:
+            sys.stderr.write(f"aqf fit: warning{label}: {warning['code']}: {warning['message']}\n")
+
+
 def _fit(args: argparse.Namespace) -> int:
     """The jobs of a file (one per subject) with one config, run here: the same domain calls as
     the service. Every subject that can be fitted is; each other one is reported on stderr."""
@@ -191,6 +200,7 @@ def _fit(args: argparse.Namespace) -> int:
             doc = failure_document(e)
             failed.append(Rejected(subject, ProblemError(doc["status"], doc["detail"], errors=doc["errors"])))
     _report_not_fitted(failed)
+    _report_warnings(out)
     if out:
         json.dump(out[0] if len(out) == 1 and not failed else out, sys.stdout,
                   indent=None if args.compact else 2, allow_nan=False)

@@ -16,12 +16,13 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, TextIO
 from urllib.parse import quote, urlencode
 
-from .cohort_files import Progress, file_stem
+from .cohort_files import Progress, file_stem, warning_counts_line
 
 __all__ = ["ClientError", "Service", "submit"]
 
@@ -103,8 +104,9 @@ def wait(service: Service, batch_id: str, progress: Progress, poll: float = 0.5,
 
 
 def write_outputs(service: Service, batch_id: str, jobs: list[dict], subjects: dict[str, str | None],
-                  out: Path) -> int:
-    """One JSON and one SVG plot per succeeded job, summary.csv for all; returns files written."""
+                  out: Path, warned: Counter | None = None) -> int:
+    """One JSON and one SVG plot per succeeded job, summary.csv for all; returns files written.
+    ``warned`` counts the warning codes of the results."""
     out.mkdir(parents=True, exist_ok=True)
     used: set[str] = set()
     written = 0
@@ -114,6 +116,8 @@ def write_outputs(service: Service, batch_id: str, jobs: list[dict], subjects: d
         stem = file_stem(subjects.get(job["id"]), job["id"], used)
         result = service.request("GET", f"/v1/jobs/{job['id']}/result")
         (out / f"{stem}.json").write_bytes(result)
+        if warned is not None:
+            warned.update(w["code"] for w in json.loads(result).get("warnings") or [])
         (out / f"{stem}.svg").write_bytes(service.request("GET", f"/v1/jobs/{job['id']}/plot.svg",
                                                           accept="image/svg+xml"))
         written += 2
@@ -153,8 +157,10 @@ def submit(files: list[Path], *, server: str, config: Path | None = None, wait_f
             progress.close()
         if out is not None:
             subjects = dict(zip(batch["job_ids"], (s.get("subject_id") for s in series)))
-            n = write_outputs(service, batch["id"], _batch_jobs(service, batch["id"]), subjects, out)
+            warned: Counter = Counter()
+            n = write_outputs(service, batch["id"], _batch_jobs(service, batch["id"]), subjects, out, warned)
             stdout.write(f"wrote {n} file(s) to {out}\n")
+            stderr.write(warning_counts_line(warned, "aqf submit"))
         counts = final.get("counts") or {}
         stdout.write(f"batch {batch['id']}: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()) if n) + "\n")
         return 0 if counts.get("succeeded", 0) == final.get("total") else 1

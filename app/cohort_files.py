@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Mapping, TextIO
 
@@ -63,6 +64,15 @@ class Progress:
             self._bar.stop()
 
 
+def warning_counts_line(counts: Mapping[str, int], command: str) -> str:
+    """How many fits carry each warning code, for stderr ("" without warnings); the codes per
+    subject are in summary.csv, the messages in each result."""
+    if not counts:
+        return ""
+    listed = ", ".join(f"{n} {code}" for code, n in sorted(counts.items()))
+    return f"{command}: warnings: {listed} (per subject in summary.csv)\n"
+
+
 def fit_cohort(specs: list, out, stream: TextIO = sys.stderr) -> dict[str, int]:
     """Run every job of ``specs`` here and write the files ``aqf submit --out`` writes.
 
@@ -81,7 +91,7 @@ def fit_cohort(specs: list, out, stream: TextIO = sys.stderr) -> dict[str, int]:
 
     out.mkdir(parents=True, exist_ok=True)
     counts = {"queued": len(specs), "succeeded": 0, "failed": 0}
-    progress, rows, used = Progress(stream), [], set()
+    progress, rows, used, warned = Progress(stream), [], set(), Counter()
     try:
         for k, spec in enumerate(specs, start=1):
             subject = spec.series.get("subject_id")
@@ -94,12 +104,14 @@ def fit_cohort(specs: list, out, stream: TextIO = sys.stderr) -> dict[str, int]:
                 (out / f"{stem}.json").write_text(json.dumps({"subject_id": subject, **result}, allow_nan=False))
                 svg = aqf.plot.render_svg(aqf.plot.plot_data_from_result(result, spec.series))
                 (out / f"{stem}.svg").write_bytes(svg)
+                warned.update(w["code"] for w in result["warnings"])
             rows.append(summary_row(job, result, subject))
             counts["queued"] -= 1
             counts[job["status"]] += 1
             progress.update("aqf fit", len(specs), counts)
     finally:
         progress.close()
+    stream.write(warning_counts_line(warned, "aqf fit"))
     with (out / "summary.csv").open("w", encoding="utf-8", newline="") as f:
         f.writelines(csv_lines(rows))
     return counts

@@ -451,6 +451,8 @@ class BatchResultRow(BaseModel):
     lambda_se: float | None
     sigma: float | None
     sigma_se: float | None
+    noise_std: float | None = Field(description='Cel, when the noise was estimated ("noise": "estimate")')
+    noise_std_se: float | None
     daily_mean: float | None
     daily_mean_std: float | None
     amplitude: float | None

@@ -32,6 +32,18 @@ def test_fit_prints_the_job_result(tmp_path):
     assert out["theta"] == want["theta"] and out["daily_mean"] == want["daily_mean"]
 
 
+def test_fit_prints_the_warnings_to_stderr(tmp_path):
+    """12 h of data: the fit succeeds, the result lists the warning, stderr says it to a person."""
+    csv_path = tmp_path / "short.csv"
+    csv_path.write_text(csv_text({"A": simulated(seed=5, n=144)}, unit_column="Cel"))
+    p = subprocess.run([sys.executable, "-m", "app.cli", "fit", str(csv_path)], cwd=REPO, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    codes = [w["code"] for w in json.loads(p.stdout)["warnings"]]
+    assert "shorter_than_one_period" in codes
+    assert "aqf fit: warning (subject 'A'): shorter_than_one_period: " in p.stderr
+
+
 def test_fit_reports_bad_input_as_a_problem(tmp_path):
     csv_path = tmp_path / "s.csv"
     csv_path.write_text("time,temperature\n2024-03-01T00:00:00Z,36.5\n")
@@ -121,7 +133,7 @@ def test_fit_prints_the_day_rows_as_a_table(tmp_path):
                        cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
-    lines = p.stderr.strip().splitlines()
+    lines = [x for x in p.stderr.strip().splitlines() if not x.startswith("aqf fit: warning")]
     assert lines[0] == "per-day answers of A (Cel)" and lines[1].split()[:3] == ["date", "mean", "std"]
     rows = lines[2:]
     assert len(rows) == len(out["days"]) == 2

@@ -26,10 +26,11 @@ def app_live(tmp_path_factory):
 
 
 def expected(values, window=None, start=START, **cfg):
-    model = aqf.Drcm4(tau=5.0, period=1440.0, R=cfg.get("R", 0.125**2))
+    """The library's answer for the service's config: the noise estimated unless R is given."""
+    model = aqf.Drcm4(tau=5.0, period=1440.0, R=cfg.get("R", "estimate"))
     z = np.array([np.nan if v is None else v for v in values], dtype=float)
     n = len(z) if window is None else window
-    fit = aqf.identify(model, z[:n], theta0=(1e-4, 1e-4), method=cfg.get("method", "aqf"))
+    fit = aqf.identify(model, z[:n], method=cfg.get("method", "aqf"))
     return fit, aqf.estimate(model, fit.theta, z, start=start)
 
 
@@ -40,12 +41,17 @@ def close(got, want):
 
 
 def assert_result_matches(res, fit, est):
-    close([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta)
-    close([res["std_errors"]["lambda"], res["std_errors"]["sigma"]], fit.std_errors)
+    close([res["theta"]["lambda"], res["theta"]["sigma"]], fit.theta[:2])
+    close([res["std_errors"]["lambda"], res["std_errors"]["sigma"]], fit.std_errors[:2])
+    if fit.theta.size == 3:  # the noise estimated: its std and the delta-method SE
+        close(res["theta"]["noise_std"], np.sqrt(fit.theta[2]))
+        close(res["std_errors"]["noise_std"], fit.std_errors[2] / (2 * np.sqrt(fit.theta[2])))
+        assert res["model"]["noise"] == "estimate" and res["model"]["R"] is None
+    assert res["warnings"] == [w.as_dict() for w in fit.warnings]
     close(res["objective"], fit.objective)
     assert res["iterations"] == fit.n_iterations and res["evaluations"] == fit.n_evaluations
     assert res["converged"] == fit.converged and res["method"] == fit.method and res["optimizer"] == fit.optimizer
-    assert [res["on_bound"]["lambda"], res["on_bound"]["sigma"]] == list(fit.on_bound)
+    assert [res["on_bound"][k] for k in ("lambda", "sigma", "noise_std")[: fit.theta.size]] == list(fit.on_bound)
     assert res["scale_calibrated"] == bool(getattr(fit, "scale_calibrated", False))
     close(res["daily_mean"]["value"], est.daily_mean_final)
     close(res["daily_mean"]["std"], est.daily_mean_final_std)

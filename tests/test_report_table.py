@@ -8,8 +8,8 @@ import io
 from app.render.table import SUMMARY_COLUMNS, csv_lines, summary_row
 
 RESULT = {
-    "theta": {"lambda": 0.012345678901234567, "sigma": 0.3},
-    "std_errors": {"lambda": 0.0021, "sigma": None},
+    "theta": {"lambda": 0.012345678901234567, "sigma": 0.3, "noise_std": 0.02},
+    "std_errors": {"lambda": 0.0021, "sigma": None, "noise_std": 0.001},
     "daily_mean": {"value": 36.61, "std": 0.04},
     "circadian": {"amplitude": 0.51, "acrophase_clock": "16:05"},
     "cosinor": {"mesor": 36.6, "amplitude": 0.49, "acrophase_clock": "16:10"},
@@ -24,6 +24,9 @@ def test_row_of_a_succeeded_and_of_a_failed_job():
     assert list(row) == list(SUMMARY_COLUMNS)
     assert row["lambda"] == RESULT["theta"]["lambda"] and row["sigma_se"] is None
     assert row["acrophase_clock"] == "16:05" and row["warnings"] == "sigma-on-bound;not-white"
+    assert row["noise_std"] == 0.02 and row["noise_std_se"] == 0.001
+    fixed = summary_row({"id": "job_3", "status": "succeeded"}, {**RESULT, "theta": {"lambda": 0.01, "sigma": 0.3}})
+    assert fixed["noise_std"] is None  # a fixed noise is the config's, not a result
     failed = summary_row({"id": "job_2", "status": "failed", "error": {"title": "Computation failed",
                                                                        "detail": "series too short"}}, None, "p-2")
     assert failed["error"] == "series too short" and failed["lambda"] is None

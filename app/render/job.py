@@ -16,6 +16,7 @@ PLOT_WIDTH, PLOT_HEIGHT = 900, 460
 PARAMETERS = {
     "lambda": ("λ (1/min)", "decay rate of the thermoregulation deviation"),
     "sigma": ("σ (°C)", "intensity of the deviation (its stationary standard deviation)"),
+    "noise_std": ("noise std (°C)", "standard deviation of the measurement noise, estimated (sqrt R)"),
 }
 
 

@@ -14,7 +14,7 @@ __all__ = ["SUMMARY_COLUMNS", "csv_header", "csv_line", "csv_lines", "summary_ro
 
 SUMMARY_COLUMNS = (
     "job_id", "subject_id", "status",
-    "lambda", "lambda_se", "sigma", "sigma_se",
+    "lambda", "lambda_se", "sigma", "sigma_se", "noise_std", "noise_std_se",
     "daily_mean", "daily_mean_std", "amplitude", "acrophase_clock",
     "cosinor_mesor", "cosinor_amplitude", "cosinor_acrophase_clock",
     "whiteness_p", "converged", "warnings", "error",
@@ -50,6 +50,7 @@ def summary_row(job: Mapping[str, Any], result: Mapping[str, Any] | None,
     row.update({
         "lambda": theta.get("lambda"), "lambda_se": se.get("lambda"),
         "sigma": theta.get("sigma"), "sigma_se": se.get("sigma"),
+        "noise_std": theta.get("noise_std"), "noise_std_se": se.get("noise_std"),
         "daily_mean": mean.get("value"), "daily_mean_std": mean.get("std"),
         "amplitude": circ.get("amplitude"), "acrophase_clock": circ.get("acrophase_clock"),
         "cosinor_mesor": cos.get("mesor"), "cosinor_amplitude": cos.get("amplitude"),
