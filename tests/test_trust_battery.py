@@ -64,6 +64,7 @@ def _csv_cases():
         _csv(ok, query="?unit=Cel&interval_minutes=-5", field="interval_minutes"),
         _csv(ok, query="?unit=Cel&interval_minutes=abc", field="interval_minutes"),
         _csv(ok, query="?unit=Cel&interval_minutes=1e400", field="interval_minutes"),
+        _csv(ok, query="?unit=Cel&interval_minutes=1e308", field="interval_minutes"),
         _csv(ok, query="?unit=Cel&interval_minutes=7", field="line"),
         ("POST", "/v1/series?unit=Cel", {"content": b"\xff\xfe\x00", "headers": {"content-type": "text/csv"}}, "csv"),
         ("POST", "/v1/series?unit=Cel", {"content": ok, "headers": {"content-type": "text/plain"}}, "content-type"),
@@ -75,8 +76,8 @@ def _csv_cases():
 
 def _config_cases():
     cases = []
-    for field in ("name", "model", "tau", "period", "R", "noise_std", "prior", "u_star", "x0bar", "Pi0", "theta0",
-                  "bounds", "method", "optimizer", "identification_window"):
+    for field in ("name", "model", "tau", "period", "noise", "R", "noise_std", "prior", "u_star", "x0bar", "Pi0",
+                  "theta0", "bounds", "method", "optimizer", "identification_window"):
         for v in (True, "text", NUL, -1, 1e308, [], {"a": 1}):
             if (field, v) in (("name", "text"), ("R", 1e308)):  # a name; a huge noise variance is the library's call
                 continue
@@ -88,6 +89,15 @@ def _config_cases():
         ("POST", "/v1/model-configs", {"json": {"bounds": {"lambda": [1], "sigma": [0, 1]}}}, "bounds.lambda"),
         ("POST", "/v1/model-configs", {"json": {"tau": 1440.0}}, "tau"),
         ("POST", "/v1/model-configs", {"json": {"tau": 720.0}}, "period"),
+        ("POST", "/v1/model-configs", {"json": {"noise": "estimate", "R": 0.01}}, "noise"),
+        ("POST", "/v1/model-configs", {"json": {"noise": "estimate", "noise_std": 0.1}}, "noise"),
+        ("POST", "/v1/model-configs", {"json": {"R": 0.01, "noise_std": 0.1}}, "noise_std"),
+        ("POST", "/v1/model-configs", {"content": '{"tau": 1e999}', "headers": {"content-type": "application/json"}},
+         "tau"),
+        ("POST", "/v1/model-configs", {"content": '{"period": 1e999}', "headers": {"content-type": "application/json"}},
+         "period"),
+        ("POST", "/v1/model-configs", {"content": '{"period": NaN}', "headers": {"content-type": "application/json"}},
+         None),
         ("POST", "/v1/model-configs", {"json": []}, "body"),
         ("POST", "/v1/model-configs", {"content": "name=x", "headers": {"content-type": "application/x-www-form-urlencoded"}},
          "content-type"),
@@ -109,6 +119,9 @@ def _job_cases():
         ("POST", "/v1/jobs", {"json": {"series_id": "caf\u00e9", "config": {}}}, "series_id"),
         ("POST", "/v1/jobs", {"json": {**base, "series": {**SERIES, "values": GOOD[:3]}}}, "series.values"),
         ("POST", "/v1/jobs", {"json": {**base, "config": {"tau": 7.0}}}, "config.tau"),
+        ("POST", "/v1/jobs", {"json": {**base, "config": {"tau": 1e308}}}, "config.tau"),
+        ("POST", "/v1/jobs", {"json": {**base, "config": {"period": 1e308}}}, "config.period"),
+        ("POST", "/v1/jobs", {"json": {**base, "config": {"noise": "estimate", "R": 0.01}}}, "config.noise"),
         ("POST", "/v1/jobs", {"json": {**base, "config": {"identification_window": "first 1 samples"}}},
          "series.values"),
         ("POST", "/v1/jobs", {"json": {**base, "series": {**SERIES, "subject_id": NUL}}}, "series.subject_id"),
