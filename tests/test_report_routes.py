@@ -119,7 +119,7 @@ def _vary(result: dict, k: int) -> dict:
     doc = {**result, "theta": {"lambda": result["theta"]["lambda"] * (1 + k / 997), "sigma": 0.2 + k / 3001},
            "daily_mean": {**result["daily_mean"], "value": 36.0 + k / 1009}}
     if k % 50 == 3:
-        doc["warnings"] = [{"code": "not-white", "message": "the innovations are not white"}]
+        doc["warnings"] = [{"code": "innovations_not_white", "message": "the innovations are not white"}]
     return doc
 
 
@@ -147,6 +147,7 @@ def test_results_csv_of_1000_subjects_equals_the_job_results(big_client):
         result = app_client.get(f"/v1/jobs/{row['job_id']}/result").json()
         assert float(row["lambda"]) == result["theta"]["lambda"]
         assert float(row["sigma_se"]) == result["std_errors"]["sigma"]
+        assert (float(row["noise_std"]) if row["noise_std"] else None) == result["theta"]["noise_std"]
         assert float(row["daily_mean"]) == result["daily_mean"]["value"]
         assert float(row["daily_mean_std"]) == result["daily_mean"]["std"]
         assert float(row["amplitude"]) == result["circadian"]["amplitude"]
