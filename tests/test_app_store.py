@@ -63,29 +63,51 @@ def test_series_and_configs_roundtrip(app_store):
     assert app_store.get_series("missing") is None and app_store.get_config("missing") is None
 
 
+W1, W2 = "host-a:1:w1", "host-b:2:w2"
+PROBLEM = {"type": "about:blank", "title": "Worker lost", "status": 500, "detail": "d",
+           "errors": [{"field": "job", "reason": "worker lost"}]}
+RETRY = {"max_attempts": 3, "backoff_seconds": 0.0, "error": PROBLEM}
+
+
+def _claim(store, job_id, worker=W1, lease=30.0):
+    return store.claim_jobs([job_id], worker, lease) == [job_id]
+
+
 def test_job_lifecycle(app_store):
     s, c = _job(app_store)
     _, (job,) = app_store.create_jobs([(s["id"], c["id"])])
-    assert job["status"] == "queued" and job["batch_id"] is None
+    assert job["status"] == "queued" and job["batch_id"] is None and job["dispatched_at"] is not None
     assert app_store.get_job(job["id"])["status"] == "queued"
-    assert app_store.finish_job(job["id"], "succeeded", result={"x": 1}) is False  # not running
-    assert app_store.claim_job(job["id"]) is True
-    assert app_store.claim_job(job["id"]) is False
+    assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result={"x": 1}) is False  # not running
+    assert _claim(app_store, job["id"]) is True
+    assert _claim(app_store, job["id"], W2) is False
     j = app_store.get_job(job["id"])
     assert j["status"] == "running" and j["attempts"] == 1 and j["started_at"] is not None
-    assert app_store.finish_job(job["id"], "succeeded", result={"theta": [1.0, None]}) is True
+    assert j["worker_id"] == W1 and j["lease_expires_at"] > j["heartbeat_at"]
+    assert app_store.finish_job(job["id"], "succeeded", worker_id=W2, result={}) is False  # not the holder
+    arrays = {"curve": [36.1, None, 36.3], "innovations": [0.5, -1.25, float("nan")]}
+    assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result={"theta": [1.0, None]},
+                                arrays=arrays) is True
     j = app_store.get_job(job["id"])
-    assert j["status"] == "succeeded" and j["finished_at"] >= j["started_at"]
+    assert j["status"] == "succeeded" and j["finished_at"] >= j["started_at"] and j["lease_expires_at"] is None
     assert app_store.get_result(job["id"]) == {"theta": [1.0, None]}
+    back = app_store.get_result_arrays(job["id"])
+    assert back["curve"][0] == 36.1 and back["curve"][2] == 36.3 and back["curve"][1] != back["curve"][1]
+    assert list(back["innovations"][:2]) == [0.5, -1.25]
+    # a replayed completion by the holder is answered True and writes nothing twice
+    assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result={"theta": [2.0]}) is True
+    assert app_store.get_result(job["id"]) == {"theta": [1.0, None]}
+    assert app_store.finish_job(job["id"], "failed", worker_id=W1, error={}) is False
     assert app_store.cancel_job(job["id"]) is None
+    assert app_store.get_result_arrays("missing") is None
 
 
 def test_failed_job_keeps_its_problem(app_store):
     s, c = _job(app_store)
     _, (job,) = app_store.create_jobs([(s["id"], c["id"])])
-    app_store.claim_job(job["id"])
+    _claim(app_store, job["id"])
     problem = {"type": "about:blank", "title": "t", "status": 422, "detail": "d", "errors": [{"field": "z", "reason": "r"}]}
-    assert app_store.finish_job(job["id"], "failed", error=problem)
+    assert app_store.finish_job(job["id"], "failed", worker_id=W1, error=problem)
     assert app_store.get_job(job["id"])["error"] == problem
     assert app_store.get_result(job["id"]) is None
 
@@ -94,29 +116,128 @@ def test_canceled_job_is_never_marked_succeeded(app_store):
     s, c = _job(app_store)
     _, (a, b) = app_store.create_jobs([(s["id"], c["id"])] * 2)
     assert app_store.cancel_job(a["id"]) == "queued"
-    assert app_store.claim_job(a["id"]) is False
-    app_store.claim_job(b["id"])
+    assert _claim(app_store, a["id"]) is False
+    _claim(app_store, b["id"])
     assert app_store.cancel_job(b["id"]) == "running"
-    assert app_store.finish_job(b["id"], "succeeded", result={}) is False
-    assert app_store.finish_job(b["id"], "failed", error={}) is False
+    assert app_store.renew_leases(W1, 30.0) == set()  # the holder learns of the cancel at its next heartbeat
+    assert app_store.finish_job(b["id"], "succeeded", worker_id=W1, result={}) is False
+    assert app_store.finish_job(b["id"], "failed", worker_id=W1, error={}) is False
     assert app_store.get_job(b["id"])["status"] == "canceled"
     assert app_store.get_result(b["id"]) is None
+    assert app_store.cancel_job(b["id"]) is None
 
 
-def test_requeue_unfinished_and_batches(app_store):
+def test_cancel_racing_a_claim_always_cancels(app_store):
+    """Cancel is one conditional update: whether the claim came first or not, it succeeds."""
+    import threading
+
+    s, c = _job(app_store)
+    _, jobs = app_store.create_jobs([(s["id"], c["id"])] * 40)
+    answers: dict[str, str | None] = {}
+
+    def claimer():
+        for j in jobs:
+            app_store.claim_jobs([j["id"]], W1, 30.0)
+
+    t = threading.Thread(target=claimer)
+    t.start()
+    for j in jobs:
+        answers[j["id"]] = app_store.cancel_job(j["id"])
+    t.join()
+    assert all(v in ("queued", "running") for v in answers.values()), answers
+    assert all(app_store.get_job(j["id"])["status"] == "canceled" for j in jobs)
+
+
+def test_expired_lease_is_requeued_with_backoff_then_failed(app_store):
+    import time
+
+    s, c = _job(app_store)
+    _, (job,) = app_store.create_jobs([(s["id"], c["id"])])
+    jid = job["id"]
+    assert _claim(app_store, jid, W1, lease=0.05)
+    assert app_store.requeue_expired(**RETRY) == ([], [])  # the lease is live
+    time.sleep(0.1)
+    assert app_store.requeue_expired(**{**RETRY, "backoff_seconds": 3600.0}) == ([jid], [])
+    j = app_store.get_job(jid)
+    assert j["status"] == "queued" and j["worker_id"] is None and j["attempts"] == 1
+    assert j["failure_reason"].startswith("lease expired") and j["dispatched_at"] is None
+    assert app_store.finish_job(jid, "succeeded", worker_id=W1, result={}) is False  # the lost holder is too late
+    assert _claim(app_store, jid, W2) is False  # backoff: not before an hour from now
+    assert app_store.dispatchable_jobs(stale_seconds=None) == []
+    for attempt in (2, 3):
+        app_store.requeue_expired(**RETRY)
+        with app_store.engine.begin() as conn:  # let the backoff pass
+            from app.store.sql import jobs_t
+            from sqlalchemy import update
+
+            conn.execute(update(jobs_t).where(jobs_t.c.id == jid).values(not_before=None))
+        assert app_store.dispatchable_jobs(stale_seconds=None) == [jid]
+        assert _claim(app_store, jid, W2, lease=0.05)
+        assert app_store.get_job(jid)["attempts"] == attempt
+        time.sleep(0.1)
+    assert app_store.requeue_expired(**RETRY) == ([], [jid])
+    j = app_store.get_job(jid)
+    assert j["status"] == "failed" and j["error"] == PROBLEM and j["attempts"] == 3
+
+
+def test_release_job_and_release_leases(app_store):
+    s, c = _job(app_store)
+    _, (a, b, d) = app_store.create_jobs([(s["id"], c["id"])] * 3)
+    assert app_store.claim_jobs([a["id"], b["id"], d["id"]], W1, 30.0) == [a["id"], b["id"], d["id"]]
+    assert app_store.release_job(a["id"], W2, "worker crashed", **RETRY) is None  # not the holder
+    assert app_store.release_job(a["id"], W1, "worker crashed", **RETRY) == "queued"
+    assert app_store.get_job(a["id"])["failure_reason"] == "worker crashed"
+    assert app_store.release_job(b["id"], W1, "worker crashed", **{**RETRY, "max_attempts": 1}) == "failed"
+    assert app_store.get_job(b["id"])["error"] == PROBLEM
+    assert app_store.renew_leases(W1, 30.0) == {d["id"]}
+    assert app_store.release_leases(W1) == [d["id"]]
+    j = app_store.get_job(d["id"])
+    assert j["status"] == "queued" and j["attempts"] == 0 and j["worker_id"] is None
+
+
+def test_dispatch_bookkeeping(app_store):
+    import time
+
+    s, c = _job(app_store)
+    _, (a, b) = app_store.create_jobs([(s["id"], c["id"])] * 2)
+    assert app_store.dispatchable_jobs(stale_seconds=None) == []  # handed over at creation
+    app_store.set_dispatched([b["id"]], False)
+    assert app_store.dispatchable_jobs(stale_seconds=None) == [b["id"]]
+    time.sleep(0.05)
+    assert app_store.dispatchable_jobs(stale_seconds=0.01) == [a["id"], b["id"]]
+    app_store.set_dispatched([a["id"], b["id"]])
+    assert app_store.dispatchable_jobs(stale_seconds=3600) == []
+
+
+def test_batches_count_each_status(app_store):
     s, c = _job(app_store)
     batch_id, jobs = app_store.create_jobs([(s["id"], c["id"])] * 4, batch=True)
     ids = [j["id"] for j in jobs]
-    app_store.claim_job(ids[0])
-    app_store.claim_job(ids[1])
-    app_store.finish_job(ids[1], "succeeded", result={})
+    _claim(app_store, ids[0])
+    _claim(app_store, ids[1])
+    app_store.finish_job(ids[1], "succeeded", worker_id=W1, result={})
     app_store.cancel_job(ids[3])
     b = app_store.get_batch(batch_id)
     assert b["total"] == 4
     assert b["counts"] == {"queued": 1, "running": 1, "succeeded": 1, "failed": 0, "canceled": 1}
-    assert app_store.requeue_unfinished() == [ids[0], ids[2]]
-    assert app_store.get_job(ids[0])["status"] == "queued"
     assert app_store.get_batch("missing") is None
+
+
+def test_a_store_from_before_leases_gets_the_columns(tmp_path):
+    from sqlalchemy import create_engine, text
+
+    path = tmp_path / "old.sqlite3"
+    eng = create_engine(f"sqlite:///{path}")
+    with eng.begin() as c:
+        c.execute(text("CREATE TABLE jobs (id VARCHAR(32) PRIMARY KEY, status VARCHAR(16), attempts INTEGER)"))
+    eng.dispose()
+    store = SqlStore(f"sqlite:///{path}")
+    store.initialize()
+    from sqlalchemy import inspect
+
+    cols = {c["name"] for c in inspect(store.engine).get_columns("jobs")}
+    assert {"worker_id", "lease_expires_at", "not_before", "dispatched_at", "failure_reason"} <= cols
+    store.dispose()
 
 
 def test_list_jobs_filters_and_cursor(app_store):

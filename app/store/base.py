@@ -22,7 +22,10 @@ class JobStore(ABC):
     """Records are plain dicts. Timestamps are timezone-aware UTC datetimes.
 
     A job record: ``id, owner, status, series_id, config_id, batch_id, created_at, started_at,
-    finished_at, attempts, error`` (problem document or None).
+    finished_at, attempts, error`` (problem document or None) and the lease fields
+    ``worker_id`` (the holder while running; the finisher afterwards), ``lease_expires_at``,
+    ``heartbeat_at``, ``not_before`` (earliest next claim, retry backoff), ``dispatched_at``
+    (last hand-over to the executor) and ``failure_reason`` (why the last attempt was lost).
     """
 
     @abstractmethod
@@ -68,28 +71,103 @@ class JobStore(ABC):
         Raises :class:`InvalidCursor` for a cursor that is not the ``next_cursor`` of a page.
         """
 
-    @abstractmethod
-    def claim_job(self, job_id: str) -> bool:
-        """queued -> running (sets started_at, attempts += 1); False if the job is not queued."""
+    # ------------------------------------------------------------------ leases
+    # A job moves through these states; every arrow is one conditional UPDATE, so two
+    # processes racing for the same job can never both win:
+    #
+    #   queued --claim_jobs(worker)--> running   (lease: worker_id, lease_expires_at, attempts+1;
+    #                                             only when not_before has passed)
+    #   running --renew_leases(worker)--> running  (lease_expires_at pushed on; the holder only)
+    #   running --finish_job(worker)--> succeeded | failed  (the holder only; a replay by the
+    #                                             same holder answers True and writes nothing)
+    #   queued | running --cancel_job--> canceled  (one update for both)
+    #   running --release_job(worker, reason)--> queued (backoff in not_before) | failed
+    #                                            (attempts exhausted): the holder saw its own
+    #                                            process die
+    #   running, lease expired --requeue_expired--> queued (backoff) | failed: whoever sees it
+    #   running --release_leases(worker)--> queued  (graceful shutdown; the attempt is given back)
+    #
+    # A job therefore runs at most once at a time, is completed at most once, and never stays
+    # running without a live holder for longer than one lease.
 
     @abstractmethod
-    def finish_job(self, job_id: str, status: str, *, result: dict[str, Any] | None = None,
-                   error: dict[str, Any] | None = None) -> bool:
-        """running -> succeeded/failed (with result or error); False if the job is not running.
+    def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
+        """queued -> running under a lease held by ``worker_id``; the ids actually claimed.
 
-        A canceled job is therefore never marked succeeded.
+        A job is claimable when it is queued and its ``not_before`` (retry backoff) has
+        passed; ``attempts`` grows by one, ``started_at`` is set.
+        """
+
+    @abstractmethod
+    def renew_leases(self, worker_id: str, lease_seconds: float) -> set[str]:
+        """Extend every lease ``worker_id`` holds; the ids of the jobs it still holds.
+
+        A job missing from the answer was canceled (or expired and taken away): its holder
+        must stop working on it.
+        """
+
+    @abstractmethod
+    def finish_job(self, job_id: str, status: str, *, worker_id: str, result: dict[str, Any] | None = None,
+                   arrays: dict[str, Any] | None = None, error: dict[str, Any] | None = None) -> bool:
+        """running -> succeeded/failed, with the result (summary + compact arrays) or error.
+
+        Only the lease holder ``worker_id`` can finish a job, and only while it is running;
+        finishing again with the same status by the same holder is answered True without a
+        second write (a retried completion whose first answer was lost). Anything else
+        (canceled, expired and re-queued, another holder) is False: the outcome is discarded.
         """
 
     @abstractmethod
     def cancel_job(self, job_id: str) -> str | None:
-        """queued/running -> canceled. Returns the previous status, or None if it was not cancelable."""
+        """queued/running -> canceled in one conditional update.
+
+        Returns the status the job had (``queued`` or ``running``), or None if it had
+        already finished (or does not exist).
+        """
 
     @abstractmethod
-    def requeue_unfinished(self) -> list[str]:
-        """running -> queued (a previous process died); returns the ids of all queued jobs, oldest first."""
+    def release_job(self, job_id: str, worker_id: str, reason: str, *, max_attempts: int,
+                    backoff_seconds: float, error: dict[str, Any]) -> str | None:
+        """The holder lost the attempt (its process died): re-queue or fail the job.
+
+        With ``attempts < max_attempts`` the job goes back to queued, claimable after
+        ``backoff_seconds * 2**(attempts - 1)``; otherwise it is failed with ``error``.
+        ``reason`` (no data in it) is kept in ``failure_reason``. Returns the new status or
+        None if ``worker_id`` did not hold the job.
+        """
 
     @abstractmethod
-    def get_result(self, job_id: str) -> dict[str, Any] | None: ...
+    def requeue_expired(self, *, max_attempts: int, backoff_seconds: float,
+                        error: dict[str, Any]) -> tuple[list[str], list[str]]:
+        """Every running job whose lease expired: re-queued or failed as in ``release_job``.
+
+        Anyone may call it (API replicas, workers). Returns ``(requeued_ids, failed_ids)``.
+        """
+
+    @abstractmethod
+    def release_leases(self, worker_id: str) -> list[str]:
+        """Graceful shutdown: the jobs ``worker_id`` runs go back to queued, attempt returned."""
+
+    @abstractmethod
+    def dispatchable_jobs(self, *, stale_seconds: float | None, limit: int = 1000) -> list[str]:
+        """Queued jobs due to be handed to an executor, oldest first.
+
+        Due means ``not_before`` has passed and the job was never dispatched since it was
+        queued (``dispatched_at`` is null) or, with ``stale_seconds``, was dispatched longer
+        ago than that (its message may be lost, e.g. a broker that restarted empty).
+        """
+
+    @abstractmethod
+    def set_dispatched(self, job_ids: list[str], dispatched: bool = True) -> None:
+        """Record that the jobs were handed to the executor (or that handing them failed)."""
+
+    @abstractmethod
+    def get_result(self, job_id: str) -> dict[str, Any] | None:
+        """The stored result summary (without the per-sample arrays)."""
+
+    @abstractmethod
+    def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
+        """The per-sample arrays of a result as float64 numpy arrays (NaN for missing)."""
 
     # webhooks: target is "job:<id>" or "batch:<id>"
     @abstractmethod

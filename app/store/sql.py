@@ -8,9 +8,11 @@ from __future__ import annotations
 import base64
 import json
 import secrets
+import struct
 import threading
 import time
-from datetime import datetime, timezone
+import zlib
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     MetaData,
     String,
     Table,
@@ -29,6 +32,7 @@ from sqlalchemy import (
     event,
     func,
     insert,
+    inspect,
     or_,
     select,
     text,
@@ -79,13 +83,28 @@ jobs_t = Table(
     Column("finished_at", DateTime(timezone=True), nullable=True),
     Column("attempts", Integer, nullable=False, default=0),
     Column("error", JsonType, nullable=True),
+    # the lease (see JobStore): who runs the job, until when, and the retry bookkeeping
+    Column("worker_id", String(128), nullable=True, index=True),
+    Column("lease_expires_at", DateTime(timezone=True), nullable=True),
+    Column("heartbeat_at", DateTime(timezone=True), nullable=True),
+    Column("not_before", DateTime(timezone=True), nullable=True),
+    Column("dispatched_at", DateTime(timezone=True), nullable=True),
+    Column("failure_reason", String(200), nullable=True),
     Index("ix_jobs_order", "created_at", "id"),
 )
+LEASE_COLUMNS = ("worker_id", "lease_expires_at", "heartbeat_at", "not_before", "dispatched_at", "failure_reason")
 results_t = Table(
     "results", metadata,
     Column("job_id", String(32), ForeignKey("jobs.id"), primary_key=True),
     Column("created_at", DateTime(timezone=True), nullable=False),
     Column("payload", JsonType, nullable=False),
+)
+# The per-sample arrays of a result, apart from the queryable summary: one zlib-compressed
+# blob of little-endian float64 per job (see pack_arrays), about a quarter of their JSON size.
+result_arrays_t = Table(
+    "result_arrays", metadata,
+    Column("job_id", String(32), ForeignKey("jobs.id"), primary_key=True),
+    Column("data", LargeBinary, nullable=False),
 )
 
 webhooks_t = Table(
@@ -137,6 +156,38 @@ def _decode_cursor(cursor: str) -> tuple[datetime, str]:
         raise InvalidCursor("malformed cursor") from e
 
 
+def pack_arrays(arrays: dict[str, Any]) -> bytes:
+    """Named 1-d float arrays -> one blob: a JSON header of names and lengths, then the values.
+
+    Values are little-endian float64 (NaN for a missing value), so the arrays read back are
+    exactly the computed ones; zlib level 6 then removes most of the redundancy of smooth
+    curves.
+    """
+    import numpy as np
+
+    names, parts = [], []
+    for name, values in arrays.items():
+        a = np.asarray([np.nan if v is None else v for v in values] if isinstance(values, list) else values,
+                       dtype="<f8").ravel()
+        names.append([name, int(a.size)])
+        parts.append(a.tobytes())
+    header = json.dumps(names).encode()
+    return zlib.compress(struct.pack("<I", len(header)) + header + b"".join(parts), 6)
+
+
+def unpack_arrays(blob: bytes) -> dict[str, Any]:
+    import numpy as np
+
+    raw = zlib.decompress(blob)
+    (n,) = struct.unpack_from("<I", raw)
+    names = json.loads(raw[4:4 + n])
+    out, pos = {}, 4 + n
+    for name, size in names:
+        out[name] = np.frombuffer(raw, dtype="<f8", count=size, offset=pos).astype(float)
+        pos += 8 * size
+    return out
+
+
 class SqlStore(JobStore):
     def __init__(self, database_url: str, *, schema: str | None = None, echo: bool = False):
         url = make_url(database_url)
@@ -167,6 +218,20 @@ class SqlStore(JobStore):
             with self.engine.begin() as c:
                 c.execute(text(f'CREATE SCHEMA IF NOT EXISTS "{self.schema}"'))
         metadata.create_all(self.engine)
+        self._add_lease_columns()
+
+    def _add_lease_columns(self) -> None:
+        """A store created before leases existed gets the lease columns (all nullable)."""
+        have = {c["name"] for c in inspect(self.engine).get_columns("jobs", schema=self.schema)}
+        missing = [c for c in LEASE_COLUMNS if c not in have]
+        if not missing:
+            return
+        with self.engine.begin() as c:
+            for name in missing:
+                col = jobs_t.c[name]
+                ddl = col.type.compile(dialect=self.engine.dialect)
+                table = f'"{self.schema}".jobs' if self.schema else "jobs"
+                c.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
 
     def drop(self) -> None:
         """Drop every table (tests); with a schema, the schema too."""
@@ -229,7 +294,8 @@ class SqlStore(JobStore):
     @staticmethod
     def _job(r: Any) -> dict[str, Any]:
         r = dict(r._mapping) if hasattr(r, "_mapping") else dict(r)
-        for k in ("created_at", "started_at", "finished_at"):
+        for k in ("created_at", "started_at", "finished_at", "lease_expires_at", "heartbeat_at", "not_before",
+                  "dispatched_at"):
             r[k] = _aware(r.get(k))
         return r
 
@@ -239,7 +305,8 @@ class SqlStore(JobStore):
         batch_id = new_id() if batch else None
         rows = [{"id": new_id(), "owner": owner, "batch_id": batch_id, "series_id": s, "config_id": c,
                  "status": "queued", "created_at": now, "started_at": None, "finished_at": None,
-                 "attempts": 0, "error": None} for s, c in specs]
+                 "attempts": 0, "error": None, "worker_id": None, "lease_expires_at": None, "heartbeat_at": None,
+                 "not_before": None, "dispatched_at": now, "failure_reason": None} for s, c in specs]
         with self.engine.begin() as conn:
             if batch:
                 conn.execute(insert(batches_t), [{"id": batch_id, "owner": owner, "created_at": now,
@@ -272,45 +339,133 @@ class SqlStore(JobStore):
             nxt = _encode_cursor(rows[-1]["created_at"], rows[-1]["id"])
         return rows, nxt
 
-    def claim_job(self, job_id: str) -> bool:
+    def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
+        if not job_ids:
+            return []
+        now = utcnow()
+        due = or_(jobs_t.c.not_before.is_(None), jobs_t.c.not_before <= now)
         with self.engine.begin() as c:
-            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == "queued")
-                          .values(status="running", started_at=utcnow(), attempts=jobs_t.c.attempts + 1))
-            return r.rowcount == 1
+            r = c.execute(update(jobs_t).where(jobs_t.c.id.in_(job_ids), jobs_t.c.status == "queued", due)
+                          .values(status="running", started_at=now, attempts=jobs_t.c.attempts + 1,
+                                  worker_id=worker_id, heartbeat_at=now,
+                                  lease_expires_at=now + timedelta(seconds=lease_seconds))
+                          .returning(jobs_t.c.id))
+            claimed = {row[0] for row in r}
+        return [j for j in job_ids if j in claimed]
 
-    def finish_job(self, job_id: str, status: str, *, result: dict[str, Any] | None = None,
-                   error: dict[str, Any] | None = None) -> bool:
+    def renew_leases(self, worker_id: str, lease_seconds: float) -> set[str]:
+        now = utcnow()
+        with self.engine.begin() as c:
+            r = c.execute(update(jobs_t).where(jobs_t.c.worker_id == worker_id, jobs_t.c.status == "running")
+                          .values(heartbeat_at=now, lease_expires_at=now + timedelta(seconds=lease_seconds))
+                          .returning(jobs_t.c.id))
+            return {row[0] for row in r}
+
+    def finish_job(self, job_id: str, status: str, *, worker_id: str, result: dict[str, Any] | None = None,
+                   arrays: dict[str, Any] | None = None, error: dict[str, Any] | None = None) -> bool:
         if status not in RUN_OUTCOMES:
             raise ValueError(status)
         now = utcnow()
         with self.engine.begin() as c:
-            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == "running")
-                          .values(status=status, finished_at=now, error=error))
-            if r.rowcount != 1:
-                return False
+            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == "running",
+                                               jobs_t.c.worker_id == worker_id)
+                          .values(status=status, finished_at=now, error=error, lease_expires_at=None))
+            if r.rowcount != 1:  # not ours any more, or a replay of a completion that was written
+                row = c.execute(select(jobs_t.c.status, jobs_t.c.worker_id).where(jobs_t.c.id == job_id)).first()
+                return row is not None and tuple(row) == (status, worker_id)
             if status == "succeeded" and result is not None:
                 c.execute(insert(results_t), [{"job_id": job_id, "created_at": now, "payload": result}])
+                if arrays:
+                    c.execute(insert(result_arrays_t), [{"job_id": job_id, "data": pack_arrays(arrays)}])
             return True
 
     def cancel_job(self, job_id: str) -> str | None:
+        # worker_id is set exactly while a job is running (cleared on re-queue), so the row
+        # returned by the one update tells which of the two states it left.
         with self.engine.begin() as c:
-            row = c.execute(select(jobs_t.c.status).where(jobs_t.c.id == job_id)).first()
-            if row is None or row[0] not in CANCELABLE_STATUSES:
-                return None
-            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == row[0])
-                          .values(status="canceled", finished_at=utcnow()))
-            return row[0] if r.rowcount == 1 else None
+            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status.in_(CANCELABLE_STATUSES))
+                          .values(status="canceled", finished_at=utcnow(), lease_expires_at=None)
+                          .returning(jobs_t.c.worker_id)).first()
+        if r is None:
+            return None
+        return "queued" if r[0] is None else "running"
 
-    def requeue_unfinished(self) -> list[str]:
+    def _retry_or_fail(self, c: Any, job_id: str, attempts: int, condition: Any, reason: str, *,
+                       max_attempts: int, backoff_seconds: float, error: dict[str, Any]) -> str | None:
+        now = utcnow()
+        q = update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == "running", condition)
+        if attempts >= max_attempts:
+            values: dict[str, Any] = dict(status="failed", finished_at=now, lease_expires_at=None,
+                                          failure_reason=reason[:200], error=error)
+        else:
+            delay = backoff_seconds * 2 ** max(0, attempts - 1)
+            values = dict(status="queued", worker_id=None, lease_expires_at=None, started_at=None,
+                          dispatched_at=None, not_before=now + timedelta(seconds=delay), failure_reason=reason[:200])
+        r = c.execute(q.values(**values))
+        return values["status"] if r.rowcount == 1 else None
+
+    def release_job(self, job_id: str, worker_id: str, reason: str, *, max_attempts: int,
+                    backoff_seconds: float, error: dict[str, Any]) -> str | None:
         with self.engine.begin() as c:
-            c.execute(update(jobs_t).where(jobs_t.c.status == "running").values(status="queued", started_at=None))
-            return [r[0] for r in c.execute(select(jobs_t.c.id).where(jobs_t.c.status == "queued")
-                                            .order_by(jobs_t.c.created_at, jobs_t.c.id))]
+            row = c.execute(select(jobs_t.c.attempts).where(jobs_t.c.id == job_id, jobs_t.c.status == "running",
+                                                            jobs_t.c.worker_id == worker_id)).first()
+            if row is None:
+                return None
+            return self._retry_or_fail(c, job_id, int(row[0]), jobs_t.c.worker_id == worker_id, reason,
+                                       max_attempts=max_attempts, backoff_seconds=backoff_seconds, error=error)
+
+    def requeue_expired(self, *, max_attempts: int, backoff_seconds: float,
+                        error: dict[str, Any]) -> tuple[list[str], list[str]]:
+        now = utcnow()
+        expired = jobs_t.c.lease_expires_at < now
+        requeued: list[str] = []
+        failed: list[str] = []
+        with self.engine.begin() as c:
+            rows = c.execute(select(jobs_t.c.id, jobs_t.c.attempts, jobs_t.c.worker_id)
+                             .where(jobs_t.c.status == "running", expired)).all()
+            for job_id, attempts, holder in rows:
+                # the same holder and a still-expired lease: a renewal in between wins
+                new = self._retry_or_fail(c, job_id, int(attempts), and_(expired, jobs_t.c.worker_id == holder),
+                                          "lease expired: the process running the job stopped renewing it",
+                                          max_attempts=max_attempts, backoff_seconds=backoff_seconds, error=error)
+                (requeued if new == "queued" else failed if new == "failed" else []).append(job_id)
+        return requeued, failed
+
+    def release_leases(self, worker_id: str) -> list[str]:
+        with self.engine.begin() as c:
+            r = c.execute(update(jobs_t).where(jobs_t.c.worker_id == worker_id, jobs_t.c.status == "running")
+                          .values(status="queued", worker_id=None, lease_expires_at=None, started_at=None,
+                                  dispatched_at=None, attempts=jobs_t.c.attempts - 1)
+                          .returning(jobs_t.c.id))
+            return [row[0] for row in r]
+
+    def dispatchable_jobs(self, *, stale_seconds: float | None, limit: int = 1000) -> list[str]:
+        now = utcnow()
+        undispatched = jobs_t.c.dispatched_at.is_(None)
+        if stale_seconds is not None:
+            undispatched = or_(undispatched, jobs_t.c.dispatched_at < now - timedelta(seconds=stale_seconds))
+        q = (select(jobs_t.c.id).where(jobs_t.c.status == "queued", undispatched,
+                                       or_(jobs_t.c.not_before.is_(None), jobs_t.c.not_before <= now))
+             .order_by(jobs_t.c.created_at, jobs_t.c.id).limit(limit))
+        with self.engine.connect() as c:
+            return [r[0] for r in c.execute(q)]
+
+    def set_dispatched(self, job_ids: list[str], dispatched: bool = True) -> None:
+        if not job_ids:
+            return
+        with self.engine.begin() as c:
+            c.execute(update(jobs_t).where(jobs_t.c.id.in_(job_ids), jobs_t.c.status == "queued")
+                      .values(dispatched_at=utcnow() if dispatched else None))
 
     def get_result(self, job_id: str) -> dict[str, Any] | None:
         with self.engine.connect() as c:
             r = c.execute(select(results_t.c.payload).where(results_t.c.job_id == job_id)).first()
         return None if r is None else r[0]
+
+    def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
+        with self.engine.connect() as c:
+            r = c.execute(select(result_arrays_t.c.data).where(result_arrays_t.c.job_id == job_id)).first()
+        return None if r is None else unpack_arrays(r[0])
 
     # ------------------------------------------------------------------ webhooks
     def set_webhook(self, target: str, url: str) -> None:
