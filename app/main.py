@@ -38,13 +38,8 @@ def create_app(settings: Settings | None = None, *, store: JobStore | None = Non
     async def lifespan(app: FastAPI):
         st: JobStore = app.state.store
         await run_in_threadpool(st.initialize)
-        recovered = await run_in_threadpool(st.requeue_unfinished)
         ex = app.state.executor = executor or make_executor(settings, st)
-        await run_in_threadpool(ex.start)
-        for job_id in recovered:
-            ex.submit(job_id)
-        if recovered:
-            log.info("recovered %d unfinished job(s) from a previous process", len(recovered))
+        await run_in_threadpool(ex.start)  # takes up the queued jobs; leases guard the running ones
         try:
             yield
         finally:

@@ -46,6 +46,36 @@ class Settings(BaseSettings):
     webhook_max_attempts: int = Field(default=5, ge=1, le=20, description="Delivery attempts per callback")
     webhook_base_delay_seconds: float = Field(
         default=2.0, gt=0, description="Wait before the first retry; doubled before each next one (cap 300 s)")
+    # Leases and retries (every executor): see app/store/base.py for the state transitions.
+    lease_seconds: float = Field(
+        default=30.0, gt=0,
+        description="How long a job's lease lasts without a heartbeat; heartbeats come every third of it. "
+                    "A job whose holder died is re-queued this long after its last heartbeat",
+    )
+    max_attempts: int = Field(
+        default=3, ge=1,
+        description="Attempts of a job whose worker died (crash, OOM kill, lost machine) before it is failed; "
+                    "a data or computation error fails at once",
+    )
+    retry_backoff_seconds: float = Field(
+        default=5.0, ge=0,
+        description="Delay before the second attempt; it doubles with every further attempt",
+    )
+    # The Celery executor
+    broker_url: str = Field(
+        default="redis://127.0.0.1:6379/0",
+        description="Celery broker of AQF_EXECUTOR=celery: redis://host:6379/0 or amqp://user:pass@host:5672//",
+    )
+    chunk_size: int = Field(
+        default=25, ge=1,
+        description="Jobs of a batch per broker message (Celery executor): a message costs about as much as "
+                    "a one-day fit, so a chunk keeps the broker's share small",
+    )
+    visibility_timeout_seconds: float = Field(
+        default=3600.0, gt=0,
+        description="Redis broker: an unacknowledged message is delivered again after this long. Longer than "
+                    "any chunk runs; a lost worker's jobs come back sooner through their leases",
+    )
 
 
 @lru_cache(maxsize=1)

@@ -7,7 +7,10 @@ import time
 import pytest
 
 from app.executor.local import LocalExecutor
+from app.executor.worker import LeasePolicy
 from app.store.sql import SqlStore
+
+POLICY = LeasePolicy(lease_seconds=1.5, max_attempts=2, backoff_seconds=0.2)
 
 SERIES = {"subject_id": None, "unit": "Cel", "start": "2024-03-01T00:00:00+00:00", "end": "2024-03-01T00:10:00+00:00",
           "interval_minutes": 5.0, "span_minutes": 10.0, "values": [36.5, None, 36.7], "n_samples": 3,
@@ -18,7 +21,7 @@ SERIES = {"subject_id": None, "unit": "Cel", "start": "2024-03-01T00:00:00+00:00
 def app_exec_env(tmp_path):
     store = SqlStore(f"sqlite:///{tmp_path / 'ex.sqlite3'}")
     store.initialize()
-    ex = LocalExecutor(store, workers=2, timeout=3.0, job_function="app_jobfns:dispatch")
+    ex = LocalExecutor(store, workers=2, timeout=3.0, job_function="app_jobfns:dispatch", policy=POLICY)
     ex.start()
     sid = store.create_series([SERIES])[0]["id"]
 
@@ -68,11 +71,12 @@ def test_failures_become_problems(app_exec_env):
     assert jb["error"]["status"] == 500 and "ZeroDivisionError" in jb["error"]["detail"]
 
 
-def test_worker_crash_fails_the_job_and_the_pool_recovers(app_exec_env):
+def test_worker_crash_is_retried_then_fails_and_the_pool_recovers(app_exec_env):
     store, ex, submit = app_exec_env
     c = submit(behavior="crash")
     job = wait_status(store, c, ("failed",))
-    assert "crashed" in job["error"]["detail"]
+    assert job["attempts"] == POLICY.max_attempts and job["error"]["type"].endswith("worker-crashed")
+    assert "2 attempt(s)" in job["error"]["detail"] and "exit code 3" in job["failure_reason"]
     ok = [submit() for _ in range(3)]
     for i in ok:
         wait_status(store, i, ("succeeded",))
@@ -127,3 +131,58 @@ def test_store_outage_while_finishing_is_retried(app_exec_env, monkeypatch):
     monkeypatch.setattr(store, "finish_job", flaky)
     wait_status(store, submit(), ("succeeded",))
     assert calls["n"] >= 4
+
+
+def test_a_cancel_through_the_store_alone_stops_the_running_job(app_exec_env):
+    """Another server canceled it: the holder sees it missing from its lease renewal."""
+    store, ex, submit = app_exec_env
+    j = submit(behavior="sleep", seconds=30)
+    wait_status(store, j, ("running",))
+    assert store.cancel_job(j) == "running"
+    t0 = time.monotonic()
+    while any(w.job_id == j for w in ex._workers):
+        assert time.monotonic() - t0 < 10, "the worker kept running a canceled job"
+        time.sleep(0.05)
+    wait_status(store, submit(), ("succeeded",))
+    assert store.get_job(j)["status"] == "canceled"
+
+
+def test_two_executors_share_one_store_and_never_steal_a_live_job(app_exec_env):
+    store, ex, submit = app_exec_env
+    live = submit(behavior="sleep", seconds=2.0)
+    wait_status(store, live, ("running",))
+    holder = store.get_job(live)["worker_id"]
+    other = LocalExecutor(store, workers=1, timeout=3.0, job_function="app_jobfns:dispatch", policy=POLICY)
+    other.start()
+    try:
+        # a job left running by a server that died: its lease runs out and one of the two takes it
+        sid = store.get_job(live)["series_id"]
+        cid = store.create_config({})["id"]
+        _, (orphan,) = store.create_jobs([(sid, cid)])
+        assert store.claim_jobs([orphan["id"]], "gone:1:local:dead", 0.5) == [orphan["id"]]
+        done = wait_status(store, orphan["id"], ("succeeded",), timeout=20)
+        assert done["attempts"] == 2 and done["worker_id"] in (ex.worker_id, other.worker_id)
+        job = wait_status(store, live, ("succeeded",))
+        assert job["worker_id"] == holder and job["attempts"] == 1
+        more = [submit() for _ in range(6)]
+        for m in more:
+            wait_status(store, m, ("succeeded",))
+    finally:
+        other.shutdown()
+
+
+def test_shutdown_gives_running_jobs_back(tmp_path):
+    store = SqlStore(f"sqlite:///{tmp_path / 'rel.sqlite3'}")
+    store.initialize()
+    ex = LocalExecutor(store, workers=1, timeout=30.0, job_function="app_jobfns:dispatch", policy=POLICY)
+    ex.start()
+    sid = store.create_series([SERIES])[0]["id"]
+    _, (job,) = store.create_jobs([(sid, store.create_config({"behavior": "sleep", "seconds": 30})["id"])])
+    ex.submit(job["id"])
+    try:
+        wait_status(store, job["id"], ("running",))
+    finally:
+        ex.shutdown()
+    j = store.get_job(job["id"])
+    assert j["status"] == "queued" and j["attempts"] == 0 and j["worker_id"] is None
+    store.dispose()

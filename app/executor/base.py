@@ -9,9 +9,12 @@ class Executor(ABC):
     """Runs persisted jobs. The job record in the store is the source of truth.
 
     ``submit`` is called after the job was committed as ``queued``. An executor moves it to
-    ``running`` (``store.claim_job``) and to ``succeeded``/``failed`` (``store.finish_job``);
-    ``cancel`` is called after the route has set ``canceled`` in the store and must stop the
-    computation if it can (its result would be discarded by ``finish_job`` anyway).
+    ``running`` under a lease (``store.claim_jobs``), keeps the lease alive
+    (``store.renew_leases``) and moves it to ``succeeded``/``failed`` as the holder
+    (``store.finish_job``); ``cancel`` is called after the route has set ``canceled`` in the
+    store and must stop the computation if it can (its result would be discarded by
+    ``finish_job`` anyway). A holder that misses a job in its renewal stops it too, so a
+    cancel through any API replica reaches the process running the job.
     """
 
     @abstractmethod
@@ -25,7 +28,7 @@ class Executor(ABC):
 
     @abstractmethod
     def shutdown(self) -> None:
-        """Stop without touching job states: unfinished jobs are recovered at the next start."""
+        """Stop; the jobs it was running go back to the queue (or their leases expire)."""
 
     def healthy(self) -> bool:
         return True

@@ -1,14 +1,20 @@
 """The embedded executor: a pool of long-lived worker processes driven by one dispatcher thread.
 
 * The event loop never runs CPU work: routes only call ``submit``/``cancel`` (non-blocking).
-* The dispatcher thread claims a queued job in the store (queued -> running), sends its plain
-  data to an idle worker process, and writes the answer (succeeded/failed) to the store.
+* The dispatcher thread claims a queued job in the store under a lease held by this
+  executor (queued -> running), sends its plain data to an idle worker process, and writes
+  the answer (succeeded/failed) to the store as the lease holder.
+* Every third of a lease it renews the leases it holds; a job missing from the renewal was
+  canceled (possibly through another server on the same database): its worker is killed.
+  It also re-queues any expired lease it sees and takes over queued jobs nobody dispatched
+  (retries whose backoff has passed, jobs of a server that stopped). Several servers on one
+  database therefore share the queue and never run one job twice at the same time.
 * Cancel: a queued job is dropped; the worker running a job is killed and replaced. The
-  store's conditional ``finish_job`` (only from running) means a canceled job is never
-  later marked succeeded.
+  store's conditional ``finish_job`` (the holder, while running) means a canceled job is
+  never later marked succeeded.
 * Timeout: the worker is killed and replaced, the job is ``failed``.
-* A crashed worker (segfault, OOM kill, ``os._exit``) fails its job with a problem document
-  and is replaced: the server stays up.
+* A crashed worker (segfault, OOM kill, ``os._exit``) is replaced and its job retried with
+  backoff, up to ``AQF_MAX_ATTEMPTS`` attempts; then it is ``failed``. The server stays up.
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
-from .worker import worker_main
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, inputs_missing_problem, job_inputs, with_instance,
+                     worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -66,10 +73,14 @@ class _Worker:
 
 class LocalExecutor(Executor):
     def __init__(self, store: JobStore, workers: int = 1, timeout: float = 600.0,
-                 job_function: str = "app.domain.jobs:run_job", start_method: str = "forkserver",
-                 notifier: "Notifier | None" = None):
+                 job_function: str = DEFAULT_JOB_FUNCTION, start_method: str = "forkserver",
+                 policy: LeasePolicy = LeasePolicy(), notifier: "Notifier | None" = None):
         self.store = store
         self.notifier = notifier  # told of every job that finished (webhooks)
+        self.policy = policy
+        self.worker_id = worker_identity("local")
+        self._next_housekeeping = 0.0
+        self._housekept = False
         self.n_workers = max(1, int(workers))
         self.timeout = float(timeout)
         self.job_function = job_function
@@ -90,6 +101,7 @@ class LocalExecutor(Executor):
 
     # ------------------------------------------------------------------ interface
     def start(self) -> None:
+        """Start the pool; queued jobs already in the store are taken up by the first housekeeping."""
         self._workers = [_Worker(self.ctx, self.job_function) for _ in range(self.n_workers)]
         self._thread = threading.Thread(target=self._run, name="aqf-dispatcher", daemon=True)
         self._thread.start()
@@ -108,6 +120,7 @@ class LocalExecutor(Executor):
         self._wake()
 
     def shutdown(self) -> None:
+        """Stop the pool; jobs it was running go back to queued (or expire if the store is down)."""
         if self.notifier is not None:
             self.notifier.close()
         self._stop.set()
@@ -124,6 +137,13 @@ class LocalExecutor(Executor):
             w.proc.join(max(0.0, deadline - time.monotonic()))
             w.kill()
         self._workers = []
+        try:  # the jobs this server ran go back to the queue at once, their attempt given back
+            released = self.store.release_leases(self.worker_id)
+            if released:
+                log.info("released %d running job(s) to the queue", len(released))
+        except Exception:  # the store is down: the leases expire on their own
+            log.warning("could not release the leases of this server; they expire in %g s",
+                        self.policy.lease_seconds)
         for fd in (self._wake_r, self._wake_w):
             try:
                 os.close(fd)
@@ -152,6 +172,8 @@ class LocalExecutor(Executor):
     def _step(self) -> None:
         if self._unwritten:
             self._retry_unwritten()
+        if time.monotonic() >= self._next_housekeeping:
+            self._housekeeping()
         self._handle_cancels()
         self._handle_timeouts()
         self._dispatch()
@@ -181,10 +203,10 @@ class LocalExecutor(Executor):
 
         A result the store cannot take (not JSON) fails the job; after 40 refused attempts
         (about 20 s) of a result write, the job is failed instead; a status still not
-        writable is left to the recovery at the next start.
+        writable is left to the lease: it expires and the job is retried.
         """
         try:
-            finished = self.store.finish_job(job_id, status, **kw)
+            finished = self.store.finish_job(job_id, status, worker_id=self.worker_id, **kw)
             if finished and self.notifier is not None:
                 self.notifier.notify(job_id)
             return finished
@@ -195,7 +217,7 @@ class LocalExecutor(Executor):
             if _attempt >= 40:
                 if status == "succeeded":
                     return self._finish(job_id, "failed", error=self._unstorable(job_id, type(e).__name__))
-                log.error("job %s: giving up writing status %s; recovered at the next start", job_id, status)
+                log.error("job %s: giving up writing status %s; retried when its lease expires", job_id, status)
                 return False
             if _attempt == 0:
                 log.warning("job %s: could not write status %s (%s); retrying", job_id, status, type(e).__name__)
@@ -221,10 +243,7 @@ class LocalExecutor(Executor):
             done = self._finish(job_id, "succeeded", result=payload)
             log.info("job %s %s", job_id, "succeeded" if done else "finished after cancel: result discarded")
         else:
-            if isinstance(payload, dict):
-                payload.setdefault("instance", None)
-                payload["instance"] = payload["instance"] or f"/v1/jobs/{job_id}"
-            done = self._finish(job_id, "failed", error=payload)
+            done = self._finish(job_id, "failed", error=with_instance(payload, job_id))
             log.info("job %s failed%s", job_id, "" if done else " after cancel: error discarded")
 
     def _on_death(self, i: int, w: _Worker) -> None:
@@ -233,11 +252,12 @@ class LocalExecutor(Executor):
         w.kill()
         if job_id is not None:
             self._idle_deaths = 0
-            self._finish(job_id, "failed", error=problem_document(
-                500, f"the worker process running the job crashed (exit code {code}); the pool was recovered",
-                type_=TYPE_BASE + "worker-crashed", title="Worker crashed", errors=[field_error("job", "worker crashed")],
-                instance=f"/v1/jobs/{job_id}"))
-            log.warning("job %s failed: worker crashed (exit code %s)", job_id, code)
+            try:
+                new = self.store.release_job(job_id, self.worker_id, f"worker process crashed (exit code {code})",
+                                             **self.policy.retry_kwargs(job_id))
+            except Exception:  # the store is down: the lease expires and whoever sees it retries the job
+                new = "left to its lease"
+            log.warning("job %s: worker crashed (exit code %s); job %s", job_id, code, new)
         else:
             self._idle_deaths += 1
             log.warning("idle worker died (exit code %s); restarting", code)
@@ -296,21 +316,41 @@ class LocalExecutor(Executor):
                 if started:
                     break
 
+    def _housekeeping(self) -> None:
+        """Renew our leases, stop jobs canceled elsewhere, re-queue expired leases, take up orphans."""
+        self._next_housekeeping = time.monotonic() + self.policy.heartbeat_seconds
+        held = self.store.renew_leases(self.worker_id, self.policy.lease_seconds)
+        for w in list(self._workers):
+            if w.job_id is not None and w.job_id not in held:
+                log.info("job %s is no longer ours (canceled or taken over): worker terminated", w.job_id)
+                w.job_id = None
+                self._replace(w)
+        requeued, failed = self.store.requeue_expired(**self.policy.retry_kwargs())
+        if requeued or failed:
+            log.warning("expired leases: %d job(s) re-queued, %d failed after %d attempts",
+                        len(requeued), len(failed), self.policy.max_attempts)
+        # Undispatched (retries whose backoff passed) and long-queued jobs (their server may be
+        # gone): several servers may take the same job up; the conditional claim runs it once.
+        # At start-up every queued job is taken up.
+        stale = self.policy.lease_seconds if self._housekept else 0.0
+        orphans = self.store.dispatchable_jobs(stale_seconds=stale, limit=100_000)
+        self._housekept = True
+        for job_id in orphans:
+            self.submit(job_id)
+        self.store.set_dispatched(orphans)
+
     def _start_on(self, w: _Worker, job_id: str) -> bool:
         job = self.store.get_job(job_id)
         if job is None or job["status"] != "queued":
             return False
-        series = self.store.get_series(job["series_id"])
-        config = self.store.get_config(job["config_id"])
-        if not self.store.claim_job(job_id):
+        if not self.store.claim_jobs([job_id], self.worker_id, self.policy.lease_seconds):
             return False
-        if series is None or config is None:
-            self._finish(job_id, "failed", error=problem_document(
-                500, "the job's series or config is gone", errors=[field_error("job", "inputs missing")]))
+        inputs = job_inputs(self.store, job)
+        if inputs is None:
+            self._finish(job_id, "failed", error=inputs_missing_problem(job_id))
             return False
-        payload = {k: v for k, v in series.items() if k not in ("id", "owner", "created_at")}
         try:
-            w.conn.send((job_id, payload, config["config"]))
+            w.conn.send((job_id, *inputs))
         except (OSError, ValueError):
             self._finish(job_id, "failed", error=problem_document(
                 500, "could not hand the job to a worker process", type_=TYPE_BASE + "worker-crashed",

@@ -1,10 +1,52 @@
-"""The worker process: receives plain-data jobs over a pipe, runs the job function, answers."""
+"""What every executor's worker does with one job, whoever hands it over.
+
+The local pool (a pipe from the dispatcher) and the Celery task (a message from the broker)
+run the same job function through :func:`compute`, read a job's inputs through
+:func:`job_inputs` and name a lost attempt through the same problem documents, so a job's
+result does not depend on the executor that ran it.
+"""
 
 from __future__ import annotations
 
 import importlib
+import os
 import signal
+import socket
+import secrets
+from dataclasses import dataclass
 from typing import Any, Callable
+
+from ..problems import TYPE_BASE, field_error, problem_document
+
+DEFAULT_JOB_FUNCTION = "app.domain.jobs:run_job"
+
+
+@dataclass(frozen=True)
+class LeasePolicy:
+    """Lease and retry timings, from the settings (``AQF_LEASE_SECONDS`` and friends)."""
+
+    lease_seconds: float = 30.0
+    max_attempts: int = 3
+    backoff_seconds: float = 5.0
+
+    @property
+    def heartbeat_seconds(self) -> float:
+        """Three heartbeats per lease: one lost renewal (a slow store) does not lose the job."""
+        return self.lease_seconds / 3.0
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> "LeasePolicy":
+        return cls(settings.lease_seconds, settings.max_attempts, settings.retry_backoff_seconds)
+
+    def retry_kwargs(self, job_id: str | None = None) -> dict[str, Any]:
+        """The keyword arguments of ``store.release_job`` / ``store.requeue_expired``."""
+        return {"max_attempts": self.max_attempts, "backoff_seconds": self.backoff_seconds,
+                "error": attempts_exhausted_problem(self.max_attempts, job_id)}
+
+
+def worker_identity(role: str = "worker") -> str:
+    """``host:pid:role:random``: unique per process start, readable in the store."""
+    return f"{socket.gethostname()[:60]}:{os.getpid()}:{role}:{secrets.token_hex(4)}"
 
 
 def import_string(path: str) -> Callable[..., Any]:
@@ -13,8 +55,11 @@ def import_string(path: str) -> Callable[..., Any]:
 
 
 def warmup() -> None:
-    """Compile (or load) the library's kernels before the first job."""
+    """One BLAS thread per process (the pool already uses every core) and compiled kernels."""
     try:
+        from aqf.batch import _limit_blas_threads
+
+        _limit_blas_threads()
         import aqf
 
         aqf.warmup()
@@ -22,10 +67,47 @@ def warmup() -> None:
         pass
 
 
-def worker_main(conn: Any, job_function: str) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
+def compute(fn: Callable[..., Any], series: dict[str, Any], config: dict[str, Any]) -> tuple[str, Any]:
+    """``("ok", result)`` or ``("error", problem document)``: an exception of the job is its answer."""
     from app.domain.results import failure_document
 
+    try:
+        return "ok", fn(series, config)
+    except Exception as e:  # noqa: BLE001 - every failure becomes a problem document
+        return "error", failure_document(e)
+
+
+def job_inputs(store: Any, job: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The plain series payload and config of a job, or None if either is gone."""
+    series = store.get_series(job["series_id"])
+    config = store.get_config(job["config_id"])
+    if series is None or config is None:
+        return None
+    return {k: v for k, v in series.items() if k not in ("id", "owner", "created_at")}, config["config"]
+
+
+def inputs_missing_problem(job_id: str) -> dict[str, Any]:
+    return problem_document(500, "the job's series or config is gone", errors=[field_error("job", "inputs missing")],
+                            instance=f"/v1/jobs/{job_id}")
+
+
+def attempts_exhausted_problem(max_attempts: int, job_id: str | None = None) -> dict[str, Any]:
+    return problem_document(
+        500, f"the process running the job was lost on each of {max_attempts} attempt(s) (AQF_MAX_ATTEMPTS): "
+             "a crash, an out-of-memory kill or a lost machine, not an error in the data",
+        type_=TYPE_BASE + "worker-crashed", title="Worker crashed", errors=[field_error("job", "worker lost")],
+        instance=None if job_id is None else f"/v1/jobs/{job_id}")
+
+
+def with_instance(problem: Any, job_id: str) -> Any:
+    if isinstance(problem, dict):
+        problem["instance"] = problem.get("instance") or f"/v1/jobs/{job_id}"
+    return problem
+
+
+def worker_main(conn: Any, job_function: str) -> None:
+    """The local pool's worker process: plain-data jobs over a pipe, answers back."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
     fn = import_string(job_function)
     warmup()
     while True:
@@ -36,11 +118,8 @@ def worker_main(conn: Any, job_function: str) -> None:
         if msg is None:
             return
         job_id, series, config = msg
+        kind, payload = compute(fn, series, config)
         try:
-            out = ("ok", job_id, fn(series, config))
-        except Exception as e:  # noqa: BLE001 - every failure becomes a problem document
-            out = ("error", job_id, failure_document(e))
-        try:
-            conn.send(out)
+            conn.send((kind, job_id, payload))
         except (BrokenPipeError, OSError):
             return
