@@ -1,5 +1,6 @@
-"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf fit`` (one job, no server), ``aqf simulate``
-(demo data) and ``aqf submit`` (a cohort to a running server)."""
+"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf worker`` (a Celery worker of the service),
+``aqf fit`` (one job, no server), ``aqf simulate`` (demo data) and ``aqf submit`` (a cohort to a running
+server)."""
 
 from __future__ import annotations
 
@@ -25,9 +26,60 @@ def _serve(args: argparse.Namespace) -> int:
     except ValidationError as e:
         sys.stderr.write(f"aqf serve: bad AQF_* settings:\n{e}\n")
         return 2
+    # The port is bound before the app starts: a second server whose port is taken stops
+    # here, before it has touched the store or any job.
+    try:
+        sock = _bind(args.host, args.port)
+    except OSError as e:
+        sys.stderr.write(f"aqf serve: cannot listen on {args.host}:{args.port}: {e.strerror or e}\n")
+        return 2
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log)
+    uvicorn.Server(config).run(sockets=[sock])
+    return 0
+
+
+def _bind(host: str, port: int):
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
+
+
+def _worker(args: argparse.Namespace) -> int:
+    """A Celery worker: ``--concurrency`` processes, each with one BLAS thread and warm kernels."""
+    import os
+    import socket
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # before numpy is loaded
+    from pydantic import ValidationError
+
+    from .executor.celery import QUEUE, configure_worker, make_celery
+    from .executor.worker import DEFAULT_JOB_FUNCTION
+    from .settings import get_settings
+
+    try:
+        settings = get_settings()
+    except ValidationError as e:
+        sys.stderr.write(f"aqf worker: bad AQF_* settings:\n{e}\n")
+        return 2
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = make_celery(settings)
+    configure_worker(app, settings, args.job_function or DEFAULT_JOB_FUNCTION)
+    concurrency = args.concurrency or settings.workers
+    app.worker_main(["worker", f"--concurrency={concurrency}", f"--loglevel={args.log_level.upper()}", "-Q", QUEUE,
+                     "--pool=prefork", "--without-gossip", "--without-mingle",
+                     f"--hostname=aqf-{os.getpid()}@{socket.gethostname()}"])
     return 0
 
 
@@ -179,6 +231,11 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=True)
     s.set_defaults(func=_serve)
+    w = sub.add_parser("worker", help="run a Celery worker for AQF_EXECUTOR=celery (AQF_BROKER_URL, AQF_DATABASE_URL)")
+    w.add_argument("--concurrency", type=int, default=None, help="worker processes (default AQF_WORKERS)")
+    w.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    w.add_argument("--job-function", default=None, help=argparse.SUPPRESS)  # stand-in job functions of the tests
+    w.set_defaults(func=_worker)
     f = sub.add_parser("fit", help="fit every subject of a file without a server; JSON to stdout",
                        description="Exit codes: 0 every subject fitted; 3 some subjects could not be read or "
                                    "fitted (each reported on stderr); 2 none (the problem on stderr).")

@@ -27,7 +27,9 @@ class Settings(BaseSettings):
         default="sqlite:///./aqf-data/aqf.sqlite3",
         description="SQLAlchemy URL of the store; e.g. postgresql+psycopg://user@host:5432/db",
     )
-    executor: Literal["local"] = Field(default="local", description="Job executor: 'local' process pool")
+    executor: Literal["local", "celery"] = Field(
+        default="local", description="Job executor: 'local' process pool of this server, or 'celery' (workers started with 'aqf worker')"
+    )
     workers: int = Field(default_factory=_cpu_count, ge=1, description="Local pool size")
     max_body_bytes: int = Field(default=10 * 1024 * 1024, ge=1, description="Request body limit")
     job_timeout_seconds: float = Field(default=600.0, gt=0, description="Wall-clock limit of a job")

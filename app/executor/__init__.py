@@ -7,10 +7,14 @@ __all__ = ["Executor", "make_executor"]
 
 def make_executor(settings, store) -> Executor:
     """The executor ``settings.executor`` names, over ``store``."""
-    from .local import LocalExecutor
     from .worker import LeasePolicy
 
+    if settings.executor == "celery":
+        from .celery import CeleryExecutor
+
+        return CeleryExecutor(store, settings)
     from ..domain.notify import Notifier
+    from .local import LocalExecutor
 
     notifier = Notifier(store, settings) if settings.webhook_secret else None
     return LocalExecutor(store, workers=settings.workers, timeout=settings.job_timeout_seconds,

@@ -5,6 +5,15 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 
 
+class ExecutorUnavailable(Exception):
+    """The executor cannot take jobs now (its broker is down): nothing was created; retry later."""
+
+    def __init__(self, detail: str, retry_after: int = 5):
+        super().__init__(detail)
+        self.detail = detail
+        self.retry_after = retry_after
+
+
 class Executor(ABC):
     """Runs persisted jobs. The job record in the store is the source of truth.
 
@@ -22,6 +31,17 @@ class Executor(ABC):
 
     @abstractmethod
     def submit(self, job_id: str) -> None: ...
+
+    def submit_many(self, job_ids: list[str]) -> None:
+        """Submit several jobs (a batch); an executor may send them together."""
+        for job_id in job_ids:
+            self.submit(job_id)
+
+    def ensure_available(self) -> None:
+        """Raise :class:`ExecutorUnavailable` when a job submitted now could not be handed over.
+
+        Called before anything is created, so that a refused submission leaves nothing behind.
+        """
 
     @abstractmethod
     def cancel(self, job_id: str) -> None: ...

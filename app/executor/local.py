@@ -31,22 +31,13 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
-from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, inputs_missing_problem, job_inputs, with_instance,
-                     worker_identity, worker_main)
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, inputs_missing_problem, is_data_error, job_inputs,
+                     unstorable_problem, with_instance, worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
 
 log = logging.getLogger("app.executor")
-
-
-def _is_data_error(e: BaseException) -> bool:
-    """The data, not the store, is the problem (e.g. a value JSON cannot hold)."""
-    from sqlalchemy.exc import DataError, StatementError
-
-    if isinstance(e, (TypeError, ValueError, DataError)):
-        return True
-    return isinstance(e, StatementError) and isinstance(e.orig, (TypeError, ValueError))
 
 
 class _Worker:
@@ -211,23 +202,18 @@ class LocalExecutor(Executor):
                 self.notifier.notify(job_id)
             return finished
         except Exception as e:
-            if status == "succeeded" and _is_data_error(e):  # the result cannot be stored: fail the job
+            if status == "succeeded" and is_data_error(e):  # the result cannot be stored: fail the job
                 log.error("job %s: result not storable (%s); failing it", job_id, type(e).__name__)
-                return self._finish(job_id, "failed", error=self._unstorable(job_id, type(e).__name__))
+                return self._finish(job_id, "failed", error=unstorable_problem(job_id, type(e).__name__))
             if _attempt >= 40:
                 if status == "succeeded":
-                    return self._finish(job_id, "failed", error=self._unstorable(job_id, type(e).__name__))
+                    return self._finish(job_id, "failed", error=unstorable_problem(job_id, type(e).__name__))
                 log.error("job %s: giving up writing status %s; retried when its lease expires", job_id, status)
                 return False
             if _attempt == 0:
                 log.warning("job %s: could not write status %s (%s); retrying", job_id, status, type(e).__name__)
             self._unwritten.append((job_id, status, kw, _attempt + 1))
             return False
-
-    @staticmethod
-    def _unstorable(job_id: str, why: str) -> dict[str, Any]:
-        return problem_document(500, f"the result could not be stored ({why})", type_=TYPE_BASE + "computation-failed",
-                                errors=[field_error("job", "result not storable")], instance=f"/v1/jobs/{job_id}")
 
     def _retry_unwritten(self) -> None:
         pending, self._unwritten = self._unwritten, []

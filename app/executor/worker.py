@@ -99,6 +99,20 @@ def attempts_exhausted_problem(max_attempts: int, job_id: str | None = None) -> 
         instance=None if job_id is None else f"/v1/jobs/{job_id}")
 
 
+def unstorable_problem(job_id: str, why: str) -> dict[str, Any]:
+    return problem_document(500, f"the result could not be stored ({why})", type_=TYPE_BASE + "computation-failed",
+                            errors=[field_error("job", "result not storable")], instance=f"/v1/jobs/{job_id}")
+
+
+def is_data_error(e: BaseException) -> bool:
+    """The data, not the store, is the problem (e.g. a value JSON cannot hold)."""
+    from sqlalchemy.exc import DataError, StatementError
+
+    if isinstance(e, (TypeError, ValueError, DataError)):
+        return True
+    return isinstance(e, StatementError) and isinstance(e.orig, (TypeError, ValueError))
+
+
 def with_instance(problem: Any, job_id: str) -> Any:
     if isinstance(problem, dict):
         problem["instance"] = problem.get("instance") or f"/v1/jobs/{job_id}"

@@ -1,0 +1,322 @@
+"""The scale-out executor: jobs travel as Celery messages to ``aqf worker`` processes.
+
+The store, not the broker, is the source of truth. A message carries only job ids (a chunk
+of a batch's jobs); the worker claims them under a lease, runs the same job function as the
+local executor (:mod:`app.executor.worker`) and completes them as the lease holder.
+
+Delivery is at least once, and the leases make a second delivery harmless:
+
+* ``task_acks_late``: a message is acknowledged after its task ran, so a worker that dies
+  with it unacknowledged has it delivered again (RabbitMQ at once; Redis after the
+  visibility timeout). The new delivery finds the jobs running under a live lease, or
+  already finished, and drops them: the conditional claim never runs a job twice at once.
+* ``worker_prefetch_multiplier = 1``: a worker process reserves one message at a time, so a
+  chunk waits in the broker, not behind a busy process.
+* ``task_reject_on_worker_lost = False``: a message whose worker process died is not put
+  back at once (a job that kills its process would loop); the jobs' leases expire instead,
+  and the sweeper re-queues them with backoff, one job per message, until
+  ``AQF_MAX_ATTEMPTS``.
+* Redis ``visibility_timeout`` (``AQF_VISIBILITY_TIMEOUT_SECONDS``, 1 h): longer than any
+  chunk runs, so a slow chunk is not delivered a second time while it runs; a lost worker's
+  jobs come back through their leases after ``AQF_LEASE_SECONDS`` (30 s) long before that.
+* Leases: a worker renews the leases of the jobs it holds every third of a lease; a job
+  missing from a renewal was canceled: the worker abandons it (cooperative cancel, within
+  one heartbeat). Every API replica runs a sweeper at the same period: it re-queues expired
+  leases, publishes jobs whose publication failed or whose backoff has passed, and, when the
+  broker queue is empty, jobs queued longer than a lease (their message was lost, e.g. by a
+  broker restarted without persistence).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+from ..store.base import JobStore
+from .base import Executor, ExecutorUnavailable
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, compute, import_string, inputs_missing_problem, is_data_error,
+                     job_inputs, unstorable_problem, warmup, with_instance, worker_identity)
+
+log = logging.getLogger("app.executor")
+
+TASK_NAME = "aqf.run_jobs"
+QUEUE = "aqf"
+
+
+def make_celery(settings: Any) -> Any:
+    """The Celery application of the broker ``settings.broker_url`` (``redis://`` or ``amqp://``)."""
+    from celery import Celery
+
+    app = Celery("aqf", broker=settings.broker_url, set_as_current=False)
+    app.conf.update(
+        task_acks_late=True,
+        task_reject_on_worker_lost=False,
+        worker_prefetch_multiplier=1,
+        task_default_queue=QUEUE,
+        task_ignore_result=True,  # results live in the store
+        task_serializer="json",
+        accept_content=["json"],
+        broker_transport_options={"visibility_timeout": float(settings.visibility_timeout_seconds),
+                                  "socket_connect_timeout": 3, "socket_timeout": 10},
+        broker_connection_timeout=3,
+        broker_connection_retry_on_startup=True,
+        broker_connection_max_retries=None,  # a worker waits out a broker restart
+        worker_hijack_root_logger=False,
+        worker_send_task_events=False,
+    )
+    return app
+
+
+# ----------------------------------------------------------------------------- API side
+class CeleryExecutor(Executor):
+    """Publishes chunks of job ids; a sweeper thread keeps the store and the broker in step."""
+
+    def __init__(self, store: JobStore, settings: Any, policy: LeasePolicy | None = None):
+        self.store = store
+        self.celery = make_celery(settings)
+        self.chunk_size = int(settings.chunk_size)
+        self.policy = policy or LeasePolicy.from_settings(settings)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._sweep_loop, name="aqf-sweeper", daemon=True)
+        self._thread.start()
+        log.info("celery executor started (chunks of %d jobs)", self.chunk_size)
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10)
+        self.celery.close()
+
+    def healthy(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def ensure_available(self) -> None:
+        """One round trip to the broker; :class:`ExecutorUnavailable` when it does not answer."""
+        self.queue_depth()
+
+    def queue_depth(self) -> int:
+        """Messages waiting in the broker queue (raises :class:`ExecutorUnavailable`)."""
+        try:
+            with self.celery.connection_for_write() as conn:
+                conn.ensure_connection(max_retries=1, interval_start=0, interval_step=0.2, timeout=3)
+                queue = self.celery.amqp.queues[QUEUE]
+                return int(queue(conn.default_channel).queue_declare().message_count)
+        except Exception as e:  # noqa: BLE001 - any broker failure means "not now"
+            raise ExecutorUnavailable(f"the message broker does not answer ({type(e).__name__})") from None
+
+    def submit(self, job_id: str) -> None:
+        self.submit_many([job_id])
+
+    def submit_many(self, job_ids: list[str]) -> None:
+        """Publish the jobs in chunks; what could not be published is left to the sweeper."""
+        self._publish(job_ids, self.chunk_size)
+
+    def cancel(self, job_id: str) -> None:
+        """Nothing to send: a queued job is skipped by the claim, a running one by its heartbeat."""
+
+    def _publish(self, job_ids: list[str], chunk: int) -> int:
+        sent = 0
+        try:
+            with self.celery.producer_or_acquire() as producer:
+                for i in range(0, len(job_ids), chunk):
+                    self.celery.send_task(TASK_NAME, args=[job_ids[i:i + chunk]], queue=QUEUE, producer=producer,
+                                          retry=False)
+                    sent = i + chunk
+        except Exception as e:  # noqa: BLE001
+            rest = job_ids[sent:]
+            log.warning("could not publish %d job(s) (%s); the sweeper publishes them when the broker is back",
+                        len(rest), type(e).__name__)
+            try:
+                self.store.set_dispatched(rest, False)
+            except Exception:  # the stale-job rule of the sweeper still finds them
+                pass
+        return min(sent, len(job_ids))
+
+    def _sweep_loop(self) -> None:
+        while not self._stop.wait(self.policy.heartbeat_seconds):
+            try:
+                self.sweep()
+            except Exception as e:  # noqa: BLE001 - the sweeper must survive a store or broker outage
+                log.warning("sweep failed (%s); retrying", type(e).__name__)
+
+    def sweep(self) -> None:
+        """Re-queue expired leases; publish undispatched jobs one per message, then lost ones."""
+        requeued, failed = self.store.requeue_expired(**self.policy.retry_kwargs())
+        if requeued or failed:
+            log.warning("expired leases: %d job(s) re-queued, %d failed", len(requeued), len(failed))
+        # Retries go one job per message: a job that kills its worker fails alone.
+        due = self.store.dispatchable_jobs(stale_seconds=None)
+        if due:
+            self.store.set_dispatched(due)
+            self._publish(due, 1)
+        if self.queue_depth() == 0:
+            lost = self.store.dispatchable_jobs(stale_seconds=self.policy.lease_seconds)
+            if lost:
+                log.warning("%d queued job(s) have no message in the broker; publishing them again", len(lost))
+                self.store.set_dispatched(lost)
+                self._publish(lost, self.chunk_size)
+
+
+# ----------------------------------------------------------------------------- worker side
+class JobAbandoned(BaseException):
+    """Raised inside the running job when its lease was lost (canceled, or taken over)."""
+
+
+def _raise_in(thread_id: int, exc: type[BaseException]) -> None:
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id), ctypes.py_object(exc))
+
+
+class _Heartbeat:
+    """Renews the task's leases; stops the job it runs when that job is no longer held."""
+
+    def __init__(self, store: JobStore, worker_id: str, policy: LeasePolicy):
+        self.store, self.worker_id, self.policy = store, worker_id, policy
+        self.lock = threading.Lock()
+        self.current: str | None = None
+        self.abandoned: str | None = None
+        self.main = threading.get_ident()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="aqf-heartbeat", daemon=True)
+
+    def __enter__(self) -> "_Heartbeat":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+    def running(self, job_id: str | None) -> None:
+        with self.lock:
+            self.current = job_id
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.policy.heartbeat_seconds):
+            try:
+                held = self.store.renew_leases(self.worker_id, self.policy.lease_seconds)
+            except Exception:  # noqa: BLE001 - the next renewal may succeed; the lease has slack
+                continue
+            with self.lock:
+                if self.current is not None and self.current not in held:
+                    self.abandoned, self.current = self.current, None
+                    _raise_in(self.main, JobAbandoned)
+
+
+class _WorkerRuntime:
+    """What a worker process keeps between tasks: its store, job function and policy."""
+
+    def __init__(self, settings: Any, job_function: str):
+        from ..store import make_store
+
+        self.store = make_store(settings.database_url)
+        self.fn: Callable[..., Any] = import_string(job_function)
+        self.policy = LeasePolicy.from_settings(settings)
+        self.identity = worker_identity("celery")
+
+
+_runtime: _WorkerRuntime | None = None
+
+
+def run_jobs(task_id: str, job_ids: list[str]) -> None:
+    """The task: claim the chunk, run each job still held, complete it as the lease holder."""
+    rt = _runtime
+    assert rt is not None, "the worker runtime is set up by worker_process_init"
+    worker_id = f"{rt.identity}:{task_id[:12]}"
+    claimed = _retrying(lambda: rt.store.claim_jobs(job_ids, worker_id, rt.policy.lease_seconds))
+    if not claimed:
+        return
+    pending = deque(claimed)
+    with _Heartbeat(rt.store, worker_id, rt.policy) as hb:
+        while pending:
+            job_id = pending[0]
+            try:
+                _run_one(rt, hb, worker_id, job_id)
+                pending.popleft()
+            except JobAbandoned:
+                hb.running(None)
+                if hb.abandoned == job_id or not _still_ours(rt.store, job_id, worker_id):
+                    pending.popleft()
+                    log.info("job %s abandoned: canceled or taken over", job_id)
+                hb.abandoned = None
+    left = rt.store.release_leases(worker_id)  # nothing normally; a job we could not complete goes back
+    if left:
+        log.warning("released %d job(s) not completed by task %s", len(left), task_id)
+
+
+def _still_ours(store: JobStore, job_id: str, worker_id: str) -> bool:
+    job = store.get_job(job_id)
+    return job is not None and job["status"] == "running" and job["worker_id"] == worker_id
+
+
+def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) -> None:
+    job = _retrying(lambda: rt.store.get_job(job_id))
+    if job is None or job["status"] != "running" or job["worker_id"] != worker_id:
+        return
+    inputs = _retrying(lambda: job_inputs(rt.store, job))
+    if inputs is None:
+        _complete(rt, worker_id, job_id, "failed", error=inputs_missing_problem(job_id))
+        return
+    hb.running(job_id)
+    kind, payload = compute(rt.fn, *inputs)
+    hb.running(None)
+    if kind == "ok":
+        _complete(rt, worker_id, job_id, "succeeded", result=payload)
+    else:
+        _complete(rt, worker_id, job_id, "failed", error=with_instance(payload, job_id))
+
+
+def _complete(rt: _WorkerRuntime, worker_id: str, job_id: str, status: str, **kw: Any) -> None:
+    try:
+        done = _retrying(lambda: rt.store.finish_job(job_id, status, worker_id=worker_id, **kw), data_errors=True)
+    except Exception as e:  # noqa: BLE001 - the result cannot be stored (not JSON): fail the job
+        if status != "succeeded" or not is_data_error(e):
+            raise
+        done = _retrying(lambda: rt.store.finish_job(job_id, "failed", worker_id=worker_id,
+                                                     error=unstorable_problem(job_id, type(e).__name__)))
+    log.info("job %s %s", job_id, status if done else "finished after cancel: outcome discarded")
+
+
+def _retrying(call: Callable[[], Any], attempts: int = 40, data_errors: bool = False) -> Any:
+    """A store call retried through a short outage (about 20 s), then its error raised."""
+    for i in range(attempts):
+        try:
+            return call()
+        except JobAbandoned:
+            raise
+        except Exception as e:  # noqa: BLE001
+            if (data_errors and is_data_error(e)) or i == attempts - 1:
+                raise
+            time.sleep(0.5)
+
+
+def configure_worker(app: Any, settings: Any, job_function: str = DEFAULT_JOB_FUNCTION) -> None:
+    """Register the task and the process hooks: warm kernels once, one store per process."""
+    from celery.signals import worker_init, worker_process_init
+
+    @app.task(name=TASK_NAME, bind=True)
+    def _task(self: Any, job_ids: list[str]) -> None:
+        run_jobs(self.request.id or "", list(job_ids))
+
+    def _warm(**_: Any) -> None:  # in the parent, before the pool forks: every child inherits it
+        from ..store import make_store
+
+        store = make_store(settings.database_url)
+        store.initialize()  # a worker may start before any API replica
+        store.dispose()
+        warmup()
+        from . import preload  # noqa: F401 - one tiny job through every first-call path
+
+    def _process(**_: Any) -> None:
+        global _runtime
+        warmup()  # BLAS pinned in the child too (cheap: the kernels are loaded)
+        _runtime = _WorkerRuntime(settings, job_function)
+
+    worker_init.connect(_warm, weak=False)
+    worker_process_init.connect(_process, weak=False)
