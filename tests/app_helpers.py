@@ -47,6 +47,11 @@ class NullExecutor:
     def submit(self, job_id: str) -> None:
         self.submitted.append(job_id)
 
+    def submit_many(self, job_ids: list[str]) -> None:
+        self.submitted.extend(job_ids)
+
+    def ensure_available(self) -> None: ...
+
     def cancel(self, job_id: str) -> None:
         self.canceled.append(job_id)
 
@@ -200,3 +205,152 @@ def app_client(tmp_path, app_null_executor):
     settings = Settings(database_url=f"sqlite:///{tmp_path / 'api.sqlite3'}", workers=1, max_body_bytes=200_000)
     with TestClient(create_app(settings, executor=app_null_executor)) as c:
         yield c
+
+
+def ci_required() -> bool:
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+class CeleryWorker:
+    """``aqf worker`` in a subprocess (its own process group, so kill -9 takes its pool too)."""
+
+    def __init__(self, env: dict[str, str], log_path: Path, concurrency: int = 1,
+                 job_function: str | None = None):
+        self.env, self.log_path, self.concurrency, self.job_function = env, log_path, concurrency, job_function
+        self.proc: subprocess.Popen | None = None
+
+    def launch(self) -> "CeleryWorker":
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO / "tests"), **self.env}
+        cmd = [sys.executable, "-m", "app.cli", "worker", "--concurrency", str(self.concurrency)]
+        if self.job_function:
+            cmd += ["--job-function", self.job_function]
+        self._log_start = self.log_path.stat().st_size if self.log_path.exists() else 0
+        with open(self.log_path, "ab") as log:
+            self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                         start_new_session=True)
+        return self
+
+    def wait_ready(self, timeout: float = 120.0) -> "CeleryWorker":
+        assert self.proc is not None
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"worker exited with {self.proc.returncode}:\n{self.log_path.read_text()[-3000:]}")
+            with open(self.log_path, "rb") as f:
+                f.seek(self._log_start)
+                if b" ready." in f.read():
+                    return self
+            time.sleep(0.2)
+        self.stop()
+        raise RuntimeError("worker did not become ready:\n" + self.log_path.read_text()[-3000:])
+
+    def start(self, timeout: float = 120.0) -> "CeleryWorker":
+        return self.launch().wait_ready(timeout)
+
+    def kill_hard(self) -> None:
+        """SIGKILL the worker and every process of its pool at once (a lost machine)."""
+        assert self.proc is not None
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                pass
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        self.proc = None
+
+
+class PrivateRedis:
+    """A redis-server of the test's own on a free loopback port (it can be stopped and restarted)."""
+
+    def __init__(self, directory: Path):
+        self.dir = directory
+        self.port = free_port()
+        self.proc: subprocess.Popen | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> "PrivateRedis":
+        import shutil
+
+        exe = shutil.which("redis-server")
+        if exe is None:
+            skip_unless_ci("redis-server is not installed")
+        self.proc = subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(self.port), "--save", "",
+                                      "--appendonly", "no", "--dir", str(self.dir)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=0.5) as s:
+                    s.sendall(b"PING\r\n")
+                    if s.recv(16).startswith(b"+PONG"):
+                        return self
+            except OSError:
+                time.sleep(0.05)
+        raise RuntimeError("redis-server did not start")
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait(10)
+            self.proc = None
+
+
+def postgres_database(prefix: str = "aqf_test") -> tuple[str, Any]:
+    """A fresh database on the machine's PostgreSQL server: ``(url, drop)``; skipped (failed in CI) without it."""
+    import uuid
+
+    try:
+        import psycopg
+
+        admin = psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", connect_timeout=3, autocommit=True)
+    except Exception as e:  # noqa: BLE001
+        skip_unless_ci(f"PostgreSQL not reachable at 127.0.0.1:5432: {e}")
+    name = f"{prefix}_{uuid.uuid4().hex[:10]}"
+    admin.execute(f'CREATE DATABASE "{name}"')
+
+    def drop() -> None:
+        admin.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,))
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}"')
+        admin.close()
+
+    return f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}", drop
+
+
+def rabbitmq_vhost() -> tuple[str, Any]:
+    """A private vhost on the machine's RabbitMQ (guest/guest): ``(url, drop)``."""
+    import shutil
+    import uuid
+
+    try:
+        with socket.create_connection(("127.0.0.1", 5672), timeout=2):
+            pass
+    except OSError as e:
+        skip_unless_ci(f"RabbitMQ not reachable at 127.0.0.1:5672: {e}")
+    ctl = shutil.which("rabbitmqctl")
+    if ctl is None:
+        skip_unless_ci("rabbitmqctl is not installed (needed for a private vhost)")
+    vhost = f"aqf-test-{uuid.uuid4().hex[:10]}"
+    subprocess.run([ctl, "add_vhost", vhost], check=True, capture_output=True, timeout=60)
+    subprocess.run([ctl, "set_permissions", "-p", vhost, "guest", ".*", ".*", ".*"], check=True,
+                   capture_output=True, timeout=60)
+
+    def drop() -> None:
+        subprocess.run([ctl, "delete_vhost", vhost], capture_output=True, timeout=60)
+
+    return f"amqp://guest:guest@127.0.0.1:5672/{vhost}", drop

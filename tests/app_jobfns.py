@@ -22,3 +22,21 @@ def dispatch(series, config):
     if kind == "bug":
         raise ZeroDivisionError("division by zero")
     return {"n": len(series["values"]), "pid": os.getpid()}
+
+
+def poison_or_run(series, config):
+    """The real job function, except two kinds of subject the scale-out tests plant.
+
+    A worker runs it only when started with the hidden ``--job-function`` option: nothing a
+    client sends can make a production worker crash or stall.
+    """
+    subject = series.get("subject_id") or ""
+    if subject.startswith("POISON"):
+        os._exit(9)  # the worker process dies on every attempt
+    if subject.startswith("SLOW"):
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # Python-level sleeps: a cancel can interrupt it
+            time.sleep(0.05)
+    from app.jobs import run_job
+
+    return run_job(series, config)

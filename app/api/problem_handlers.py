@@ -10,6 +10,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from ..executor.base import ExecutorUnavailable
 from ..problems import PROBLEM_MEDIA_TYPE, ProblemError, field_error, invalid, problem_document, pydantic_errors, status_title
 
 log = logging.getLogger("app")
@@ -28,6 +29,12 @@ def install_problem_handlers(app: FastAPI) -> None:
         return problem_response(
             request, exc.status, exc.detail, errors=exc.errors, type_=exc.type, title=exc.title, headers=exc.headers
         )
+
+    @app.exception_handler(ExecutorUnavailable)
+    async def _unavailable(request: Request, exc: ExecutorUnavailable) -> JSONResponse:
+        return problem_response(request, 503, f"{exc.detail}: nothing was created; retry later",
+                                errors=[field_error("executor", "unavailable")],
+                                headers={"Retry-After": str(exc.retry_after)})
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -130,8 +130,12 @@ def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor, ba
                 batch_callback_url: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
     """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them.
 
-    Callbacks are registered before any job is submitted, so none can finish unannounced.
+    The executor is asked first whether it can take jobs now (its broker may be down): if it
+    cannot, :class:`ExecutorUnavailable` is raised before anything is stored (503). Callbacks
+    are registered before any job is submitted, so none can finish unannounced. The jobs are
+    submitted together, so an executor can send a batch in chunks.
     """
+    executor.ensure_available()
     new_series = [s for s in specs if s.series_id is None]
     if new_series:
         for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):
@@ -145,6 +149,5 @@ def submit_jobs(specs: list[JobSpec], *, store: JobStore, executor: Executor, ba
             store.set_webhook(f"job:{job['id']}", spec.callback_url)
     if batch_id is not None and batch_callback_url:
         store.set_webhook(f"batch:{batch_id}", batch_callback_url)
-    for job in jobs:
-        executor.submit(job["id"])
+    executor.submit_many([job["id"] for job in jobs])
     return batch_id, jobs
