@@ -37,6 +37,6 @@ def poison_or_run(series, config):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # Python-level sleeps: a cancel can interrupt it
             time.sleep(0.05)
-    from app.jobs import run_job
+    from app.domain.jobs import run_job
 
     return run_job(series, config)

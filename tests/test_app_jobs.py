@@ -109,3 +109,29 @@ def test_harmonics_out_of_range_is_a_422_naming_the_field(bad):
         parse_config_json({"harmonics": bad})
     assert err.value.status == 422
     assert [e["field"] for e in err.value.errors] == ["harmonics"]
+
+
+def test_a_result_stored_as_summary_and_compact_arrays_reads_back_exactly():
+    import json
+
+    from app_helpers import simulated
+
+    from app.domain.jobs import run_job
+    from app.domain.results import join_result, split_result
+    from app.store.sql import pack_arrays, unpack_arrays
+
+    values = simulated(seed=21, n=576)
+    values[40:44] = [None] * 4
+    series = {"start": "2024-03-01T00:00:00+01:00", "interval_minutes": 5.0, "values": values, "n_samples": 576}
+    doc = run_job(series, {})
+    summary, arrays = split_result(doc, series)
+    assert "values" not in summary["daily_mean"]["track"] and "times" not in summary["circadian"]
+    assert summary["theta"] == doc["theta"] and summary["daily_mean"]["value"] == doc["daily_mean"]["value"]
+    back = join_result(json.loads(json.dumps(summary)), unpack_arrays(pack_arrays(arrays)))
+    assert back == doc
+    assert json.dumps(back, allow_nan=False, sort_keys=True) == json.dumps(doc, allow_nan=False, sort_keys=True)
+    stored = len(json.dumps(summary)) + len(pack_arrays(arrays))
+    assert stored < len(json.dumps(doc)) / 3  # 14 KB instead of 52 KB per subject-day at 5-min sampling
+    # a document of another shape (stand-in job functions) is kept whole
+    assert split_result({"n": 3}, series) == ({"n": 3}, {})
+    assert join_result({"n": 3}, None) == {"n": 3}

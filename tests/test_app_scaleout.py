@@ -146,7 +146,7 @@ def fault_cluster(tmp_path):
 
 
 def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
-    from app.jobs import run_job
+    from app.domain.jobs import run_job
 
     subjects = {f"S{i:03d}": simulated(seed=500 + i) for i in range(30)}
     batch = cluster.submit_csv(subjects, api=0)

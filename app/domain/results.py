@@ -6,6 +6,7 @@ measurement values in their messages.
 
 from __future__ import annotations
 
+import copy
 import math
 from datetime import datetime
 from typing import Any
@@ -13,6 +14,7 @@ from typing import Any
 import aqf
 
 from ..problems import TYPE_BASE, UNOBSERVABLE_TYPE, field_error, problem_document
+from .ingest import series_times
 
 
 def _num(x: Any) -> float | None:
@@ -164,6 +166,98 @@ def day_table(result: dict[str, Any], subject: str | None = None) -> str:
             f"{r['acrophase_clock'] or '-':>9}  {r['n_observed']:>4}/{r['n_samples']:<3}"
         )
     return "\n".join(lines) + "\n"
+
+
+# The per-sample arrays of a result document, stored apart from its summary (see
+# ``split_result``): (section path, key). The sample times are not stored at all; they are
+# regenerated from the series' start and interval, the same expression that made them.
+ARRAY_FIELDS = (
+    (("daily_mean", "track"), "values"),
+    (("daily_mean", "track"), "std"),
+    (("circadian",), "curve"),
+    (("circadian",), "predicted_curve"),
+    (("circadian",), "component"),
+    (("diagnostics",), "standardized_innovations"),
+)
+TIME_FIELDS = (("daily_mean", "track"), ("circadian",))
+# present when the smoother ran (None otherwise: then they stay in the summary as they are)
+OPTIONAL_ARRAY_FIELDS = (
+    (("daily_mean", "smoothed_track"), "values"),
+    (("daily_mean", "smoothed_track"), "std"),
+    (("circadian",), "smoothed_curve"),
+)
+OPTIONAL_TIME_FIELDS = (("daily_mean", "smoothed_track"),)
+
+
+def _section(doc: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any]:
+    for key in path:
+        doc = doc[key]
+    return doc
+
+
+def _optional_section(doc: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any] | None:
+    try:
+        section = _section(doc, path)
+    except (KeyError, TypeError):
+        return None
+    return section if isinstance(section, dict) else None
+
+
+def split_result(result: dict[str, Any], series: dict[str, Any]) -> tuple[dict[str, Any], dict[str, list]]:
+    """A result document -> (summary without per-sample arrays, the arrays by name).
+
+    The summary keeps everything a query needs (theta, SEs, daily mean, rhythm, warnings,
+    diagnostics) and the time axis (``start``, ``interval_minutes``, ``zone``) the sample
+    times are made from. A document of another shape is kept whole.
+    """
+    summary = copy.deepcopy(result)
+    arrays = {}
+    try:
+        for path, key in ARRAY_FIELDS:
+            arrays[".".join((*path, key))] = _section(summary, path).pop(key)
+        for path in TIME_FIELDS:
+            _section(summary, path).pop("times")
+        summary["circadian"].pop("times_utc")
+    except (KeyError, TypeError, AttributeError):
+        return result, {}
+    for path, key in OPTIONAL_ARRAY_FIELDS:
+        section = _optional_section(summary, path)
+        if section is not None and isinstance(section.get(key), list):
+            arrays[".".join((*path, key))] = section.pop(key)
+    for path in OPTIONAL_TIME_FIELDS:
+        section = _optional_section(summary, path)
+        if section is not None:
+            section["times"] = None  # regenerated on reading
+    summary["time_axis"] = {"start": series["start"], "interval_minutes": float(series["interval_minutes"]),
+                            "zone": series.get("zone")}
+    return summary, arrays
+
+
+def stored_result(store: Any, job_id: str) -> dict[str, Any] | None:
+    """The whole result document of a job from the store (summary and arrays joined), or None."""
+    summary = store.get_result(job_id)
+    return None if summary is None else join_result(summary, store.get_result_arrays(job_id))
+
+
+def join_result(summary: dict[str, Any], arrays: dict[str, Any] | None) -> dict[str, Any]:
+    """The full result document again: the inverse of :func:`split_result`."""
+    if "time_axis" not in summary or arrays is None:
+        return summary
+    doc = copy.deepcopy(summary)
+    axis = doc.pop("time_axis")
+    for path, key in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS:
+        name = ".".join((*path, key))
+        if name in arrays:
+            _section(doc, path)[key] = _nums(arrays[name])
+    _, times, times_utc = series_times({**axis, "values": [None] * int(doc["n_samples"])})
+    for path in TIME_FIELDS:
+        _section(doc, path)["times"] = times
+    for path in OPTIONAL_TIME_FIELDS:
+        section = _optional_section(doc, path)
+        if section is not None and "times" in section:
+            section["times"] = times
+    doc["circadian"]["times_utc"] = times_utc
+    return doc
 
 
 #: The problem type of each library error a job can fail with (subclasses before their bases).

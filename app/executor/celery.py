@@ -264,12 +264,9 @@ def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) ->
         _complete(rt, worker_id, job_id, "failed", error=inputs_missing_problem(job_id))
         return
     hb.running(job_id)
-    kind, payload = compute(rt.fn, *inputs)
+    status, outcome = compute(rt.fn, *inputs)
     hb.running(None)
-    if kind == "ok":
-        _complete(rt, worker_id, job_id, "succeeded", result=payload)
-    else:
-        _complete(rt, worker_id, job_id, "failed", error=with_instance(payload, job_id))
+    _complete(rt, worker_id, job_id, status, **with_instance(outcome, job_id))
 
 
 def _complete(rt: _WorkerRuntime, worker_id: str, job_id: str, status: str, **kw: Any) -> None:

@@ -221,16 +221,12 @@ class LocalExecutor(Executor):
             self._finish(job_id, status, attempt, **kw)
 
     def _on_message(self, w: _Worker, msg: tuple) -> None:
-        kind, job_id, payload = msg
+        status, job_id, outcome = msg
         if job_id != w.job_id:  # an answer for a job we gave up on
             return
         w.job_id = None
-        if kind == "ok":
-            done = self._finish(job_id, "succeeded", result=payload)
-            log.info("job %s %s", job_id, "succeeded" if done else "finished after cancel: result discarded")
-        else:
-            done = self._finish(job_id, "failed", error=with_instance(payload, job_id))
-            log.info("job %s failed%s", job_id, "" if done else " after cancel: error discarded")
+        done = self._finish(job_id, status, **with_instance(outcome, job_id))
+        log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
 
     def _on_death(self, i: int, w: _Worker) -> None:
         code = w.proc.exitcode

@@ -67,14 +67,20 @@ def warmup() -> None:
         pass
 
 
-def compute(fn: Callable[..., Any], series: dict[str, Any], config: dict[str, Any]) -> tuple[str, Any]:
-    """``("ok", result)`` or ``("error", problem document)``: an exception of the job is its answer."""
-    from app.domain.results import failure_document
+def compute(fn: Callable[..., Any], series: dict[str, Any], config: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """Run the job: ``(status, keyword arguments of store.finish_job)``.
+
+    ``("succeeded", {"result": summary, "arrays": per-sample arrays})`` or ``("failed",
+    {"error": problem document})``: an exception of the job is its answer.
+    """
+    from app.domain.results import failure_document, split_result
 
     try:
-        return "ok", fn(series, config)
+        result = fn(series, config)
     except Exception as e:  # noqa: BLE001 - every failure becomes a problem document
-        return "error", failure_document(e)
+        return "failed", {"error": failure_document(e)}
+    summary, arrays = split_result(result, series)
+    return "succeeded", {"result": summary, "arrays": arrays}
 
 
 def job_inputs(store: Any, job: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]] | None:
@@ -113,10 +119,12 @@ def is_data_error(e: BaseException) -> bool:
     return isinstance(e, StatementError) and isinstance(e.orig, (TypeError, ValueError))
 
 
-def with_instance(problem: Any, job_id: str) -> Any:
+def with_instance(outcome: dict[str, Any], job_id: str) -> dict[str, Any]:
+    """The outcome of :func:`compute` with the job's URL on its problem document."""
+    problem = outcome.get("error")
     if isinstance(problem, dict):
         problem["instance"] = problem.get("instance") or f"/v1/jobs/{job_id}"
-    return problem
+    return outcome
 
 
 def worker_main(conn: Any, job_function: str) -> None:
@@ -132,8 +140,8 @@ def worker_main(conn: Any, job_function: str) -> None:
         if msg is None:
             return
         job_id, series, config = msg
-        kind, payload = compute(fn, series, config)
+        status, outcome = compute(fn, series, config)
         try:
-            conn.send((kind, job_id, payload))
+            conn.send((status, job_id, outcome))
         except (BrokenPipeError, OSError):
             return

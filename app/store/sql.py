@@ -100,7 +100,7 @@ results_t = Table(
     Column("payload", JsonType, nullable=False),
 )
 # The per-sample arrays of a result, apart from the queryable summary: one zlib-compressed
-# blob of little-endian float64 per job (see pack_arrays), about a quarter of their JSON size.
+# blob of little-endian float64 per job (see pack_arrays): lossless, about a quarter of the JSON.
 result_arrays_t = Table(
     "result_arrays", metadata,
     Column("job_id", String(32), ForeignKey("jobs.id"), primary_key=True),
