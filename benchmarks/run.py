@@ -2,6 +2,7 @@
 
     python -m benchmarks.run            # full table (about 1-2 minutes, plus latency probes)
     python -m benchmarks.run --quick    # fewer repetitions, 200 subject-days, no latency probes
+    python -m benchmarks.run --executor local celery   # the service end to end (benchmarks/service.py)
 
 Prints one table (docs/performance.md quotes it). Every timing is the best of several
 repetitions of a loop (wall clock, time.perf_counter), so a busy machine inflates both
@@ -179,6 +180,11 @@ def harmonics_cost(sim, min_time, repeats) -> list[dict]:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if "--executor" in argv:  # the service end to end: benchmarks/service.py
+        from .service import main as service_main
+
+        return service_main(argv)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, 200 subject-days, no latency probes")
     ap.add_argument("--subjects", type=int, default=None, help="subject-days for identify_many (default 1000)")
