@@ -17,10 +17,13 @@
 
 # The requirement list alone, so that the dependency layer below is rebuilt only when the
 # dependencies change, not for any other edit of pyproject.toml.
+# AQF_EXTRAS: the optional dependency groups to install, comma-separated; docker-compose.yml
+# builds with "celery" (Celery with its Redis and AMQP clients, and psycopg).
 FROM python:3.11-slim AS requirements
+ARG AQF_EXTRAS=postgres
 WORKDIR /src
 COPY pyproject.toml ./
-RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; print('\n'.join(p['dependencies'] + p['optional-dependencies']['postgres']))" > requirements.txt
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; extras = [d for e in '${AQF_EXTRAS}'.split(',') for d in p['optional-dependencies'][e]]; print('\n'.join(p['dependencies'] + extras))" > requirements.txt
 
 FROM python:3.11-slim AS deps
 ENV PIP_NO_CACHE_DIR=1 \

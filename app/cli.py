@@ -73,14 +73,29 @@ def _worker(args: argparse.Namespace) -> int:
     except ValidationError as e:
         sys.stderr.write(f"aqf worker: bad AQF_* settings:\n{e}\n")
         return 2
-    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = make_celery(settings)
+    if args.ping:
+        return _ping_worker(app, socket.gethostname())
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     configure_worker(app, settings, args.job_function or DEFAULT_JOB_FUNCTION)
     concurrency = args.concurrency or settings.workers
     app.worker_main(["worker", f"--concurrency={concurrency}", f"--loglevel={args.log_level.upper()}", "-Q", QUEUE,
                      "--pool=prefork", "--without-gossip", "--without-mingle",
                      f"--hostname=aqf-{os.getpid()}@{socket.gethostname()}"])
     return 0
+
+
+def _ping_worker(app, host: str) -> int:
+    """Health check: 0 when a worker on this host answers a ping through the broker."""
+    try:
+        replies = app.control.ping(timeout=3.0)
+    except Exception as e:  # noqa: BLE001 - the broker is down: unhealthy
+        sys.stderr.write(f"aqf worker --ping: {type(e).__name__}\n")
+        return 1
+    ok = any(name.endswith("@" + host) for reply in replies for name in reply)
+    if not ok:
+        sys.stderr.write(f"aqf worker --ping: no worker on {host} answered\n")
+    return 0 if ok else 1
 
 
 #: Exit codes of ``aqf fit``: every subject fitted; some not; none (or the input unreadable).
@@ -234,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     w = sub.add_parser("worker", help="run a Celery worker for AQF_EXECUTOR=celery (AQF_BROKER_URL, AQF_DATABASE_URL)")
     w.add_argument("--concurrency", type=int, default=None, help="worker processes (default AQF_WORKERS)")
     w.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    w.add_argument("--ping", action="store_true", help="health check: exit 0 if a worker on this host answers")
     w.add_argument("--job-function", default=None, help=argparse.SUPPRESS)  # stand-in job functions of the tests
     w.set_defaults(func=_worker)
     f = sub.add_parser("fit", help="fit every subject of a file without a server; JSON to stdout",
