@@ -271,3 +271,56 @@ def test_problems_through_the_real_server(app_live):
                    422, "values[1]")
     assert_problem(app_live.get("/v1/jobs/unknown"), 404, "id")
     assert_problem(app_live.get("/v1/jobs?status=lost"), 422, "status")
+
+
+def test_a_second_server_whose_port_is_taken_exits_before_touching_a_job(tmp_path):
+    import subprocess
+    import sys
+
+    from app.store.sql import SqlStore
+    from app_helpers import REPO
+
+    db = f"sqlite:///{tmp_path / 'two.sqlite3'}"
+    first = LiveServer(db, tmp_path / "first.log", workers=1).start()
+    try:
+        with first.client() as c:
+            cid = c.post("/v1/model-configs", json={}).json()["id"]
+            subjects = {f"T{i:02d}": simulated(seed=700 + i) for i in range(8)}
+            batch = c.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv_text(subjects),
+                           headers={"content-type": "text/csv"}).json()
+            second = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(first.port)], cwd=REPO,
+                                    env={**__import__("os").environ, "AQF_DATABASE_URL": db}, capture_output=True,
+                                    text=True, timeout=60)
+            assert second.returncode == 2 and "cannot listen" in second.stderr, second.stderr
+            b = wait_batch(c, batch["id"])
+            assert b["counts"]["succeeded"] == 8, b
+    finally:
+        first.stop()
+    store = SqlStore(db)
+    jobs = [store.get_job(j) for j in batch["job_ids"]]
+    store.dispose()
+    assert len({j["worker_id"] for j in jobs}) == 1 and all(j["attempts"] == 1 for j in jobs)
+
+
+def test_two_servers_on_one_database_share_the_queue(tmp_path):
+    from app.store.sql import SqlStore
+
+    db = f"sqlite:///{tmp_path / 'shared.sqlite3'}"
+    a = LiveServer(db, tmp_path / "a.log", workers=1).start()
+    b = LiveServer(db, tmp_path / "b.log", workers=1, AQF_LEASE_SECONDS="3").start()
+    try:
+        with a.client() as ca, b.client() as cb:
+            cid = ca.post("/v1/model-configs", json={}).json()["id"]
+            subjects = {f"U{i:02d}": simulated(seed=800 + i) for i in range(24)}
+            batch = ca.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv_text(subjects),
+                            headers={"content-type": "text/csv"}).json()
+            done = wait_batch(cb, batch["id"])  # progress is the same through either server
+            assert done["counts"]["succeeded"] == 24, done
+    finally:
+        a.stop()
+        b.stop()
+    store = SqlStore(db)
+    jobs = [store.get_job(j) for j in batch["job_ids"]]
+    results = [store.get_result(j) for j in batch["job_ids"]]
+    store.dispose()
+    assert all(j["attempts"] == 1 for j in jobs) and all(r is not None for r in results)
