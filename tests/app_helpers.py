@@ -87,6 +87,33 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def stop_process_group(proc: subprocess.Popen | None, grace: float) -> None:
+    """SIGTERM, up to ``grace`` seconds to exit, then SIGKILL whatever is left of its process group."""
+    if proc is None:
+        return
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    try:  # whatever is left of the process group (pool processes, fork server)
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def submit_csv_batch(client: httpx.Client, subjects: dict[str, list[float | None]],
+                     config_id: str | None = None) -> dict[str, Any]:
+    """POST a multi-subject CSV batch (a new default config unless one is given); the 202 body."""
+    config_id = config_id or client.post("/v1/model-configs", json={}).json()["id"]
+    r = client.post(f"/v1/batches?config_id={config_id}&unit=Cel", content=csv_text(subjects),
+                    headers={"content-type": "text/csv"})
+    assert r.status_code == 202, r.text[:2000]
+    return r.json()
+
+
 class LiveServer:
     """``aqf serve`` in a subprocess (its own process group) on a free port."""
 
@@ -132,19 +159,7 @@ class LiveServer:
         self.proc.wait(10)
 
     def stop(self) -> None:
-        if self.proc is None:
-            return
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        try:  # whatever is left of the process group (workers, fork server)
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        stop_process_group(self.proc, grace=15)
         self.proc = None
 
     def client(self) -> httpx.Client:
@@ -257,18 +272,7 @@ class CeleryWorker:
         self.proc.wait(10)
 
     def stop(self) -> None:
-        if self.proc is None:
-            return
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                pass
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        stop_process_group(self.proc, grace=20)
         self.proc = None
 
 

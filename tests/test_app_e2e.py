@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 import pytest
-from app_helpers import START, LiveServer, csv_text, series_json, simulated, skip_unless_ci, wait_batch, wait_job
+from app_helpers import (START, LiveServer, csv_text, series_json, simulated, skip_unless_ci, submit_csv_batch,
+                         wait_batch, wait_job)
 
 import aqf
 
@@ -284,10 +285,7 @@ def test_a_second_server_whose_port_is_taken_exits_before_touching_a_job(tmp_pat
     first = LiveServer(db, tmp_path / "first.log", workers=1).start()
     try:
         with first.client() as c:
-            cid = c.post("/v1/model-configs", json={}).json()["id"]
-            subjects = {f"T{i:02d}": simulated(seed=700 + i) for i in range(8)}
-            batch = c.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv_text(subjects),
-                           headers={"content-type": "text/csv"}).json()
+            batch = submit_csv_batch(c, {f"T{i:02d}": simulated(seed=700 + i) for i in range(8)})
             second = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(first.port)], cwd=REPO,
                                     env={**__import__("os").environ, "AQF_DATABASE_URL": db}, capture_output=True,
                                     text=True, timeout=60)
@@ -310,10 +308,7 @@ def test_two_servers_on_one_database_share_the_queue(tmp_path):
     b = LiveServer(db, tmp_path / "b.log", workers=1, AQF_LEASE_SECONDS="3").start()
     try:
         with a.client() as ca, b.client() as cb:
-            cid = ca.post("/v1/model-configs", json={}).json()["id"]
-            subjects = {f"U{i:02d}": simulated(seed=800 + i) for i in range(24)}
-            batch = ca.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv_text(subjects),
-                            headers={"content-type": "text/csv"}).json()
+            batch = submit_csv_batch(ca, {f"U{i:02d}": simulated(seed=800 + i) for i in range(24)})
             done = wait_batch(cb, batch["id"])  # progress is the same through either server
             assert done["counts"]["succeeded"] == 24, done
     finally:

@@ -171,18 +171,10 @@ def test_two_executors_share_one_store_and_never_steal_a_live_job(app_exec_env):
         other.shutdown()
 
 
-def test_shutdown_gives_running_jobs_back(tmp_path):
-    store = SqlStore(f"sqlite:///{tmp_path / 'rel.sqlite3'}")
-    store.initialize()
-    ex = LocalExecutor(store, workers=1, timeout=30.0, job_function="app_jobfns:dispatch", policy=POLICY)
-    ex.start()
-    sid = store.create_series([SERIES])[0]["id"]
-    _, (job,) = store.create_jobs([(sid, store.create_config({"behavior": "sleep", "seconds": 30})["id"])])
-    ex.submit(job["id"])
-    try:
-        wait_status(store, job["id"], ("running",))
-    finally:
-        ex.shutdown()
-    j = store.get_job(job["id"])
-    assert j["status"] == "queued" and j["attempts"] == 0 and j["worker_id"] is None
-    store.dispose()
+def test_shutdown_gives_running_jobs_back(app_exec_env):
+    store, ex, submit = app_exec_env
+    j = submit(behavior="sleep", seconds=30)
+    wait_status(store, j, ("running",))
+    ex.shutdown()
+    job = store.get_job(j)
+    assert job["status"] == "queued" and job["attempts"] == 0 and job["worker_id"] is None

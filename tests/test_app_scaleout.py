@@ -13,16 +13,17 @@ full-size runs are ``python -m benchmarks.run --executor celery``.
 from __future__ import annotations
 
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import pytest
 from app_helpers import (CeleryWorker, LiveServer, PrivateRedis, assert_problem, csv_text, postgres_database,
-                         rabbitmq_vhost, simulated, wait_batch, wait_job)
+                         rabbitmq_vhost, simulated, submit_csv_batch, wait_batch, wait_job)
 
 pytestmark = [pytest.mark.postgres, pytest.mark.scaleout]
 
 LEASE = 3.0  # seconds: a lost worker's jobs come back within about a lease and a heartbeat
+JOB_TIMEOUT = 15.0  # seconds: far above a one-day fit, even on a loaded machine
 
 
 class Cluster:
@@ -32,7 +33,8 @@ class Cluster:
         self.tmp, self.broker_url, self.database_url = tmp, broker_url, database_url
         self.env = {"AQF_EXECUTOR": "celery", "AQF_BROKER_URL": broker_url, "AQF_DATABASE_URL": database_url,
                     "AQF_LEASE_SECONDS": str(LEASE), "AQF_MAX_ATTEMPTS": "2", "AQF_RETRY_BACKOFF_SECONDS": "0.5",
-                    "AQF_CHUNK_SIZE": "5", "AQF_MAX_BODY_BYTES": str(4_000_000)}
+                    "AQF_CHUNK_SIZE": "5", "AQF_MAX_BODY_BYTES": str(4_000_000),
+                    "AQF_JOB_TIMEOUT_SECONDS": str(JOB_TIMEOUT)}
         self.apis = [LiveServer(database_url, tmp / f"api{i}.log", workers=1, **self.env) for i in range(apis)]
         self.workers = [CeleryWorker(self.env, tmp / f"worker{i}.log", concurrency=1,
                                      job_function="app_jobfns:poison_or_run") for i in range(workers)]
@@ -55,16 +57,9 @@ class Cluster:
 
         return SqlStore(self.database_url)
 
-    def config_id(self) -> str:
-        with self.apis[0].client() as c:
-            return c.post("/v1/model-configs", json={}).json()["id"]
-
     def submit_csv(self, subjects: dict[str, list[float]], api: int = 0) -> dict:
         with self.apis[api].client() as c:
-            r = c.post(f"/v1/batches?config_id={self.config_id()}&unit=Cel", content=csv_text(subjects),
-                       headers={"content-type": "text/csv"})
-        assert r.status_code == 202, r.text
-        return r.json()
+            return submit_csv_batch(c, subjects)
 
 
 def _counts_in_store(cluster: Cluster, job_ids: list[str]) -> dict[str, int]:
@@ -103,18 +98,29 @@ def _succeeded(cluster: Cluster, batch_id: str, api: int = 0) -> int:
         return c.get(f"/v1/batches/{batch_id}").json()["counts"]["succeeded"]
 
 
-@pytest.fixture(scope="module")
-def redis_cluster(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("redis-cluster")
+@contextmanager
+def _redis_cluster(tmp: Path, db_prefix: str):
     with ExitStack() as stack:
         redis = PrivateRedis(tmp).start()
         stack.callback(redis.stop)
-        url, drop = postgres_database("aqf_scaleout")
+        url, drop = postgres_database(db_prefix)
         stack.callback(drop)
         cluster = Cluster(tmp, redis.url, url)
         stack.callback(cluster.stop)
         cluster.start()
         cluster.redis = redis
+        yield cluster
+
+
+@pytest.fixture(scope="module")
+def redis_cluster(tmp_path_factory):
+    with _redis_cluster(tmp_path_factory.mktemp("redis-cluster"), "aqf_scaleout") as cluster:
+        yield cluster
+
+
+@pytest.fixture
+def fault_cluster(tmp_path):
+    with _redis_cluster(tmp_path, "aqf_faults") as cluster:
         yield cluster
 
 
@@ -129,20 +135,6 @@ def rabbit_cluster(tmp_path_factory):
         cluster = Cluster(tmp, broker, url)
         stack.callback(cluster.stop)
         yield cluster.start()
-
-
-@pytest.fixture
-def fault_cluster(tmp_path):
-    with ExitStack() as stack:
-        redis = PrivateRedis(tmp_path).start()
-        stack.callback(redis.stop)
-        url, drop = postgres_database("aqf_faults")
-        stack.callback(drop)
-        cluster = Cluster(tmp_path, redis.url, url)
-        stack.callback(cluster.stop)
-        cluster.start()
-        cluster.redis = redis
-        yield cluster
 
 
 def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
@@ -225,6 +217,15 @@ def test_cancel_queued_and_running_jobs_on_remote_workers(redis_cluster):
         assert c1.get(f"/v1/jobs/{j}").json()["status"] == "canceled"
     c0.close()
     c1.close()
+
+
+def test_a_job_over_the_time_limit_fails_on_its_worker(redis_cluster):
+    batch = redis_cluster.submit_csv({"SLOW-T": simulated(seed=5), "T2": simulated(seed=6)})
+    b = _wait_done(redis_cluster, batch["id"], api=1, timeout=90)
+    assert b["counts"]["failed"] == 1 and b["counts"]["succeeded"] == 1, b
+    with redis_cluster.apis[1].client() as c:
+        job = c.get(f"/v1/jobs/{batch['job_ids'][0]}").json()
+    assert job["error"]["status"] == 504 and "time limit" in job["error"]["detail"] and job["attempts"] == 1
 
 
 def test_a_poison_job_fails_after_max_attempts_and_spares_its_chunk(redis_cluster):

@@ -154,9 +154,9 @@ def test_expired_lease_is_requeued_with_backoff_then_failed(app_store):
     s, c = _job(app_store)
     _, (job,) = app_store.create_jobs([(s["id"], c["id"])])
     jid = job["id"]
-    assert _claim(app_store, jid, W1, lease=0.05)
+    assert _claim(app_store, jid, W1, lease=2.0)
     assert app_store.requeue_expired(**RETRY) == ([], [])  # the lease is live
-    time.sleep(0.1)
+    time.sleep(2.1)
     assert app_store.requeue_expired(**{**RETRY, "backoff_seconds": 3600.0}) == ([jid], [])
     j = app_store.get_job(jid)
     assert j["status"] == "queued" and j["worker_id"] is None and j["attempts"] == 1
@@ -174,7 +174,7 @@ def test_expired_lease_is_requeued_with_backoff_then_failed(app_store):
         assert app_store.dispatchable_jobs(stale_seconds=None) == [jid]
         assert _claim(app_store, jid, W2, lease=0.05)
         assert app_store.get_job(jid)["attempts"] == attempt
-        time.sleep(0.1)
+        time.sleep(0.1)  # the lease has run out
     assert app_store.requeue_expired(**RETRY) == ([], [jid])
     j = app_store.get_job(jid)
     assert j["status"] == "failed" and j["error"] == PROBLEM and j["attempts"] == 3
@@ -204,7 +204,7 @@ def test_dispatch_bookkeeping(app_store):
     app_store.set_dispatched([b["id"]], False)
     assert app_store.dispatchable_jobs(stale_seconds=None) == [b["id"]]
     time.sleep(0.05)
-    assert app_store.dispatchable_jobs(stale_seconds=0.01) == [a["id"], b["id"]]
+    assert app_store.dispatchable_jobs(stale_seconds=0.01) == [a["id"]]  # handed over, long ago
     app_store.set_dispatched([a["id"], b["id"]])
     assert app_store.dispatchable_jobs(stale_seconds=3600) == []
 

@@ -39,7 +39,7 @@ from typing import Any, Callable
 from ..store.base import JobStore
 from .base import Executor, ExecutorUnavailable
 from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, compute, import_string, inputs_missing_problem, is_data_error,
-                     job_inputs, unstorable_problem, warmup, with_instance, worker_identity)
+                     job_inputs, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
 
 log = logging.getLogger("app.executor")
 
@@ -169,18 +169,24 @@ class JobAbandoned(BaseException):
     """Raised inside the running job when its lease was lost (canceled, or taken over)."""
 
 
+class JobTimedOut(BaseException):
+    """Raised inside the running job when it ran longer than ``AQF_JOB_TIMEOUT_SECONDS``."""
+
+
 def _raise_in(thread_id: int, exc: type[BaseException]) -> None:
     ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id), ctypes.py_object(exc))
 
 
 class _Heartbeat:
-    """Renews the task's leases; stops the job it runs when that job is no longer held."""
+    """Renews the task's leases; stops the job it runs when that job is no longer held, or is too long."""
 
-    def __init__(self, store: JobStore, worker_id: str, policy: LeasePolicy):
-        self.store, self.worker_id, self.policy = store, worker_id, policy
+    def __init__(self, store: JobStore, worker_id: str, policy: LeasePolicy, timeout: float):
+        self.store, self.worker_id, self.policy, self.timeout = store, worker_id, policy, timeout
+        self.started = 0.0
         self.lock = threading.Lock()
         self.current: str | None = None
         self.abandoned: str | None = None
+        self.timed_out: str | None = None
         self.main = threading.get_ident()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="aqf-heartbeat", daemon=True)
@@ -196,9 +202,19 @@ class _Heartbeat:
     def running(self, job_id: str | None) -> None:
         with self.lock:
             self.current = job_id
+            self.started = time.monotonic()
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.policy.heartbeat_seconds):
+        tick = min(self.policy.heartbeat_seconds, max(0.5, self.timeout / 10))
+        next_renewal = 0.0
+        while not self._stop.wait(tick):
+            with self.lock:
+                if self.current is not None and time.monotonic() - self.started > self.timeout:
+                    self.timed_out, self.current = self.current, None
+                    _raise_in(self.main, JobTimedOut)
+            if time.monotonic() < next_renewal:
+                continue
+            next_renewal = time.monotonic() + self.policy.heartbeat_seconds
             try:
                 held = self.store.renew_leases(self.worker_id, self.policy.lease_seconds)
             except Exception:  # noqa: BLE001 - the next renewal may succeed; the lease has slack
@@ -218,6 +234,7 @@ class _WorkerRuntime:
         self.store = make_store(settings.database_url)
         self.fn: Callable[..., Any] = import_string(job_function)
         self.policy = LeasePolicy.from_settings(settings)
+        self.timeout = float(settings.job_timeout_seconds)
         self.identity = worker_identity("celery")
 
 
@@ -233,12 +250,19 @@ def run_jobs(task_id: str, job_ids: list[str]) -> None:
     if not claimed:
         return
     pending = deque(claimed)
-    with _Heartbeat(rt.store, worker_id, rt.policy) as hb:
+    with _Heartbeat(rt.store, worker_id, rt.policy, rt.timeout) as hb:
         while pending:
             job_id = pending[0]
             try:
                 _run_one(rt, hb, worker_id, job_id)
                 pending.popleft()
+            except JobTimedOut:  # delivered late, it may name the job before this one (already completed)
+                hb.running(None)
+                late, hb.timed_out = hb.timed_out, None
+                if late == job_id:
+                    pending.popleft()
+                if late is not None:
+                    _complete(rt, worker_id, late, "failed", error=timeout_problem(late, rt.timeout))
             except JobAbandoned:
                 hb.running(None)
                 if hb.abandoned == job_id or not _still_ours(rt.store, job_id, worker_id):

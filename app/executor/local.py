@@ -32,7 +32,7 @@ from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
 from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, inputs_missing_problem, is_data_error, job_inputs,
-                     unstorable_problem, with_instance, worker_identity, worker_main)
+                     timeout_problem, unstorable_problem, with_instance, worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -271,10 +271,7 @@ class LocalExecutor(Executor):
             if w.job_id is not None and now - w.started > self.timeout:
                 job_id, w.job_id = w.job_id, None
                 self._replace(w)
-                self._finish(job_id, "failed", error=problem_document(
-                    504, f"the job exceeded the time limit of {self.timeout:g} s (AQF_JOB_TIMEOUT_SECONDS)",
-                    type_=TYPE_BASE + "job-timeout", title="Job timed out",
-                    errors=[field_error("job", "time limit exceeded")], instance=f"/v1/jobs/{job_id}"))
+                self._finish(job_id, "failed", error=timeout_problem(job_id, self.timeout))
                 log.warning("job %s failed: timeout", job_id)
 
     def _dispatch(self) -> None:
@@ -315,7 +312,8 @@ class LocalExecutor(Executor):
         # gone): several servers may take the same job up; the conditional claim runs it once.
         # At start-up every queued job is taken up.
         stale = self.policy.lease_seconds if self._housekept else 0.0
-        orphans = self.store.dispatchable_jobs(stale_seconds=stale, limit=100_000)
+        orphans = (self.store.dispatchable_jobs(stale_seconds=None, limit=100_000)
+                   + self.store.dispatchable_jobs(stale_seconds=stale, limit=100_000))
         self._housekept = True
         for job_id in orphans:
             self.submit(job_id)

@@ -105,6 +105,12 @@ def attempts_exhausted_problem(max_attempts: int, job_id: str | None = None) -> 
         instance=None if job_id is None else f"/v1/jobs/{job_id}")
 
 
+def timeout_problem(job_id: str, seconds: float) -> dict[str, Any]:
+    return problem_document(504, f"the job exceeded the time limit of {seconds:g} s (AQF_JOB_TIMEOUT_SECONDS)",
+                            type_=TYPE_BASE + "job-timeout", title="Job timed out",
+                            errors=[field_error("job", "time limit exceeded")], instance=f"/v1/jobs/{job_id}")
+
+
 def unstorable_problem(job_id: str, why: str) -> dict[str, Any]:
     return problem_document(500, f"the result could not be stored ({why})", type_=TYPE_BASE + "computation-failed",
                             errors=[field_error("job", "result not storable")], instance=f"/v1/jobs/{job_id}")

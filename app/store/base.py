@@ -152,9 +152,10 @@ class JobStore(ABC):
     def dispatchable_jobs(self, *, stale_seconds: float | None, limit: int = 1000) -> list[str]:
         """Queued jobs due to be handed to an executor, oldest first.
 
-        Due means ``not_before`` has passed and the job was never dispatched since it was
-        queued (``dispatched_at`` is null) or, with ``stale_seconds``, was dispatched longer
-        ago than that (its message may be lost, e.g. a broker that restarted empty).
+        Due means ``not_before`` has passed and, without ``stale_seconds``, the job was not
+        dispatched since it was queued (``dispatched_at`` is null: a retry, or a hand-over
+        that failed); with ``stale_seconds``, it was dispatched longer ago than that (its
+        message may be lost, e.g. by a broker that restarted empty).
         """
 
     @abstractmethod

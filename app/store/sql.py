@@ -441,10 +441,11 @@ class SqlStore(JobStore):
 
     def dispatchable_jobs(self, *, stale_seconds: float | None, limit: int = 1000) -> list[str]:
         now = utcnow()
-        undispatched = jobs_t.c.dispatched_at.is_(None)
-        if stale_seconds is not None:
-            undispatched = or_(undispatched, jobs_t.c.dispatched_at < now - timedelta(seconds=stale_seconds))
-        q = (select(jobs_t.c.id).where(jobs_t.c.status == "queued", undispatched,
+        if stale_seconds is None:
+            which = jobs_t.c.dispatched_at.is_(None)
+        else:
+            which = jobs_t.c.dispatched_at < now - timedelta(seconds=stale_seconds)
+        q = (select(jobs_t.c.id).where(jobs_t.c.status == "queued", which,
                                        or_(jobs_t.c.not_before.is_(None), jobs_t.c.not_before <= now))
              .order_by(jobs_t.c.created_at, jobs_t.c.id).limit(limit))
         with self.engine.connect() as c:
