@@ -49,6 +49,11 @@ class Cluster:
         return self
 
     def stop(self) -> None:
+        import signal
+
+        for p in self.apis + self.workers:  # all at once: each then has its grace period in parallel
+            if p.proc is not None and p.proc.poll() is None:
+                p.proc.send_signal(signal.SIGTERM)
         for p in self.apis + self.workers:
             p.stop()
 
