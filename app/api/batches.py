@@ -72,7 +72,7 @@ async def read_batch_upload(
                          "in `items` (status `rejected` with its problem): 202 when at least one job was "
                          "submitted, 422 listing every subject's problem when none was. A JSON list of job "
                          "specs is accepted whole or refused whole.",
-             responses=problem_responses(400, 404, 413, 422),
+             responses=problem_responses(400, 404, 413, 422, 503),
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
                  **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
 async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)], response: Response,

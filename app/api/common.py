@@ -17,7 +17,9 @@ IdPath = Annotated[str, Path(min_length=1, max_length=64)]
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     code: {"model": ProblemPublic, "content": {"application/problem+json": {}}, "description": desc}
     for code, desc in ((400, "Malformed request"), (404, "Unknown id"), (413, "Body too large"),
-                       (422, "Invalid input (the field and the reason are named)"))
+                       (422, "Invalid input (the field and the reason are named)"),
+                       (503, "The executor cannot take jobs now (its broker is down): nothing was created; "
+                             "retry after Retry-After seconds"))
 }
 
 

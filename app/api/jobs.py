@@ -18,7 +18,7 @@ from .deps import ExecutorDep, SettingsDep, StoreDep
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
 
-@router.post("/jobs", status_code=202, response_model=JobPublic, responses=problem_responses(400, 404, 413, 422))
+@router.post("/jobs", status_code=202, response_model=JobPublic, responses=problem_responses(400, 404, 413, 422, 503))
 def create_job(body: JobCreate, response: Response, store: StoreDep, executor: ExecutorDep,
                settings: SettingsDep) -> JobPublic:
     check_callback(body.callback_url, settings)
