@@ -6,12 +6,13 @@ stopped and restarted); RabbitMQ is the machine's server, in a private vhost. Th
 run the real job function, except for two planted subjects (``app_jobfns.poison_or_run``,
 chosen by a hidden worker option, not by anything a client sends).
 
-Counts are kept small (tens of subjects) so that the module runs in a few minutes; the
-full-size runs are ``python -m benchmarks.run --executor celery``.
+Counts are kept small (tens of subjects) so that the module runs in a few minutes;
+``AQF_SCALEOUT_SUBJECTS=500`` runs the equality and fault tests at full size.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -22,6 +23,7 @@ from app_helpers import (CeleryWorker, LiveServer, PrivateRedis, assert_problem,
 
 pytestmark = [pytest.mark.postgres, pytest.mark.scaleout]
 
+SUBJECTS = int(os.environ.get("AQF_SCALEOUT_SUBJECTS", "30"))
 LEASE = 3.0  # seconds: a lost worker's jobs come back within about a lease and a heartbeat
 JOB_TIMEOUT = 15.0  # seconds: far above a one-day fit, even on a loaded machine
 
@@ -145,7 +147,7 @@ def rabbit_cluster(tmp_path_factory):
 def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
     from app.domain.jobs import run_job
 
-    subjects = {f"S{i:03d}": simulated(seed=500 + i) for i in range(30)}
+    subjects = {f"S{i:03d}": simulated(seed=500 + i) for i in range(SUBJECTS)}
     batch = cluster.submit_csv(subjects, api=0)
     singles = []
     with cluster.apis[1].client() as c:  # single jobs through the other replica at the same time
@@ -157,7 +159,7 @@ def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
             assert r.status_code == 202, r.text
             singles.append(r.json()["id"])
     b = _wait_done(cluster, batch["id"], api=1)
-    assert b["counts"]["succeeded"] == 30, b
+    assert b["counts"]["succeeded"] == SUBJECTS, b
     ids = batch["job_ids"] + singles
     with cluster.apis[1].client() as c:
         for j in singles:
@@ -178,7 +180,7 @@ def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
             st.dispose()
     assert len(holders) == 2, holders  # both workers took part
     counts = _counts_in_store(cluster, ids)
-    assert counts["succeeded"] == len(ids) and counts["results"] == len(ids), counts
+    assert counts == {"succeeded": len(ids), "results": len(ids), "arrays": len(ids)}, counts
 
 
 def test_two_apis_two_workers_redis(redis_cluster):
@@ -274,25 +276,27 @@ def test_broker_down_at_submit_is_503_and_nothing_is_created(redis_cluster):
 
 
 def test_kill_a_worker_and_an_api_replica_mid_batch(fault_cluster):
-    subjects = {f"K{i:03d}": simulated(seed=1000 + i) for i in range(40)}
+    n = SUBJECTS + 10
+    subjects = {f"K{i:03d}": simulated(seed=1000 + i) for i in range(n)}
     batch = fault_cluster.submit_csv(subjects, api=0)
     _wait_until(lambda: _succeeded(fault_cluster, batch["id"], 1) >= 5, what="a few jobs")
     fault_cluster.workers[0].kill_hard()  # the worker and its pool, mid-chunk
     fault_cluster.apis[0].kill_hard()  # the replica that took the batch
-    b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240)
-    assert b["counts"]["succeeded"] == 40, b
+    b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240 + n)
+    assert b["counts"]["succeeded"] == n, b
     counts = _counts_in_store(fault_cluster, batch["job_ids"])
-    assert counts == {"succeeded": 40, "results": 40, "arrays": counts["arrays"]}, counts
+    assert counts == {"succeeded": n, "results": n, "arrays": n}, counts
 
 
 def test_restart_the_broker_mid_batch(fault_cluster):
-    subjects = {f"R{i:03d}": simulated(seed=2000 + i) for i in range(40)}
+    n = SUBJECTS + 10
+    subjects = {f"R{i:03d}": simulated(seed=2000 + i) for i in range(n)}
     batch = fault_cluster.submit_csv(subjects, api=0)
     _wait_until(lambda: _succeeded(fault_cluster, batch["id"], 1) >= 5, what="a few jobs")
     fault_cluster.redis.stop()  # Redis without persistence: every queued message is lost
     time.sleep(2.0)
     fault_cluster.redis.start()
-    b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240)
-    assert b["counts"]["succeeded"] == 40, b
+    b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240 + n)
+    assert b["counts"]["succeeded"] == n, b
     counts = _counts_in_store(fault_cluster, batch["job_ids"])
-    assert counts["succeeded"] == 40 and counts["results"] == 40, counts
+    assert counts == {"succeeded": n, "results": n, "arrays": n}, counts
