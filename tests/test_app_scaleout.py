@@ -35,7 +35,7 @@ class Cluster:
         self.tmp, self.broker_url, self.database_url = tmp, broker_url, database_url
         self.env = {"AQF_EXECUTOR": "celery", "AQF_BROKER_URL": broker_url, "AQF_DATABASE_URL": database_url,
                     "AQF_LEASE_SECONDS": str(LEASE), "AQF_MAX_ATTEMPTS": "2", "AQF_RETRY_BACKOFF_SECONDS": "0.5",
-                    "AQF_CHUNK_SIZE": "5", "AQF_MAX_BODY_BYTES": str(4_000_000),
+                    "AQF_CHUNK_SIZE": "5", "AQF_MAX_BODY_BYTES": str(100_000 * (SUBJECTS + 20)),
                     "AQF_JOB_TIMEOUT_SECONDS": str(JOB_TIMEOUT)}
         self.apis = [LiveServer(database_url, tmp / f"api{i}.log", workers=1, **self.env) for i in range(apis)]
         self.workers = [CeleryWorker(self.env, tmp / f"worker{i}.log", concurrency=1,
