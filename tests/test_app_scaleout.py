@@ -218,9 +218,12 @@ def test_cancel_queued_and_running_jobs_on_remote_workers(redis_cluster):
     after = job("AFTER")
     assert wait_job(c1, after, timeout=30)["status"] == "succeeded"
     assert c1.get(f"/v1/jobs/{queued}").json()["attempts"] == 0
-    logs = "".join(w.log_path.read_text() for w in redis_cluster.workers)
+    def abandoned() -> bool:  # each worker notices at its next heartbeat
+        logs = "".join(w.log_path.read_text() for w in redis_cluster.workers)
+        return all(f"job {j} abandoned" in logs for j in slow)
+
+    _wait_until(abandoned, timeout=30, what="both workers to abandon their canceled job")
     for j in slow:
-        assert f"job {j} abandoned" in logs
         assert c1.get(f"/v1/jobs/{j}").json()["status"] == "canceled"
     c0.close()
     c1.close()

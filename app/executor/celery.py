@@ -236,6 +236,9 @@ class _WorkerRuntime:
         self.policy = LeasePolicy.from_settings(settings)
         self.timeout = float(settings.job_timeout_seconds)
         self.identity = worker_identity("celery")
+        from ..domain.notify import Notifier
+
+        self.notifier = Notifier(self.store, settings) if settings.webhook_secret else None  # webhooks
 
 
 _runtime: _WorkerRuntime | None = None
@@ -301,6 +304,8 @@ def _complete(rt: _WorkerRuntime, worker_id: str, job_id: str, status: str, **kw
             raise
         done = _retrying(lambda: rt.store.finish_job(job_id, "failed", worker_id=worker_id,
                                                      error=unstorable_problem(job_id, type(e).__name__)))
+    if done and rt.notifier is not None:
+        rt.notifier.notify(job_id)
     log.info("job %s %s", job_id, status if done else "finished after cancel: outcome discarded")
 
 
