@@ -10,7 +10,7 @@ import pytest
 from matplotlib import image as mimage
 
 from app.domain.jobs import run_job
-from app.domain.results import failure_document
+from app.domain.results import failure_document, split_result, stored_result
 from app.render.table import SUMMARY_COLUMNS
 from app_helpers import app_client, app_null_executor, assert_problem, csv_text, series_json, simulated  # noqa: F401
 
@@ -18,9 +18,14 @@ import aqf
 
 
 def _finish(client, job_id: str, result: dict | None = None, error: dict | None = None) -> None:
+    """Complete the job as a worker does: claimed under a lease, the result stored as summary + arrays."""
     store = client.app.state.store
-    assert store.claim_job(job_id)
-    assert store.finish_job(job_id, "succeeded" if result is not None else "failed", result=result, error=error)
+    assert store.claim_jobs([job_id], "test-worker", 60.0) == [job_id]
+    if result is None:
+        assert store.finish_job(job_id, "failed", worker_id="test-worker", error=error)
+        return
+    summary, arrays = split_result(result, store.get_series(store.get_job(job_id)["series_id"]))
+    assert store.finish_job(job_id, "succeeded", worker_id="test-worker", result=summary, arrays=arrays)
 
 
 def _run(client, job_id: str) -> dict:
@@ -151,7 +156,7 @@ def test_results_csv_of_1000_subjects_equals_the_job_results(big_client):
         assert float(row["amplitude"]) == result["circadian"]["amplitude"]
         assert row["acrophase_clock"] == result["circadian"]["acrophase_clock"]
         assert float(row["cosinor_mesor"]) == result["cosinor"]["mesor"]
-        stored = store.get_result(row["job_id"])  # warnings as the job stored them
+        stored = stored_result(store, row["job_id"])  # warnings as the job stored them
         assert row["warnings"] == ";".join(w["code"] for w in stored.get("warnings") or [])
         assert row["subject_id"] == store.get_series(job["series_id"])["subject_id"]
     assert sum(r["status"] == "failed" for r in rows) == len(failed)
