@@ -146,6 +146,7 @@ def rabbit_cluster(tmp_path_factory):
 
 def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
     from app.domain.jobs import run_job
+    from app.domain.results import stored_result
 
     subjects = {f"S{i:03d}": simulated(seed=500 + i) for i in range(SUBJECTS)}
     batch = cluster.submit_csv(subjects, api=0)
@@ -174,8 +175,9 @@ def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
                 series = st.get_series(job["series_id"])
                 local = run_job({k: v for k, v in series.items() if k not in ("id", "owner", "created_at")},
                                 st.get_config(job["config_id"])["config"])
-                res = {k: v for k, v in res.items() if k not in ("job_id", "series_id", "config_id")}
-                assert res == local, sid  # bit for bit: the same function on the same numbers
+                assert res["theta"]["lambda"] == local["theta"]["lambda"], sid
+                # bit for bit: what the worker stored is what the same function computes here
+                assert stored_result(st, job_id) == local, sid
         finally:
             st.dispose()
     assert len(holders) == 2, holders  # both workers took part
