@@ -1,7 +1,10 @@
 # The scale-out topology: 2 API replicas and scalable Celery workers on one PostgreSQL
 # database and one Redis broker (README, "Scaling out").
 #
-#   docker compose up -d --build              # api x2 (ports 8000-8001), worker x1, redis, postgres
+#   docker compose build
+#   docker compose run --rm api aqf keys create --name pipeline   # once: the replicas bind 0.0.0.0,
+#                                             # which needs an API key in the store (prints it once)
+#   docker compose up -d                      # api x2 (ports 8000-8001), worker x1, redis, postgres
 #   docker compose up -d --scale worker=4     # more workers (each runs AQF_WORKERS processes)
 #
 # Put a load balancer (or the client's own round robin) in front of the two API ports.

@@ -166,6 +166,23 @@ def test_cancel_jobs(app_live):
     assert b["done"] and b["counts"]["canceled"] == len(canceled) and b["counts"]["succeeded"] == 30 - len(canceled)
 
 
+def test_cancel_meeting_the_claim_never_refuses_a_queued_or_running_job(app_live):
+    """DELETE oldest first, while the dispatcher claims the same jobs: only a finished job answers 409."""
+    cid = app_live.post("/v1/model-configs", json={}).json()["id"]
+    specs = [{"series": series_json(simulated(seed=900 + i, n=288)), "config_id": cid} for i in range(40)]
+    r = app_live.post("/v1/batches", json=specs)
+    assert r.status_code == 202, r.text
+    answers = {job_id: app_live.delete(f"/v1/jobs/{job_id}") for job_id in r.json()["job_ids"]}
+    for job_id, answer in answers.items():
+        job = wait_job(app_live, job_id)
+        if answer.status_code == 409:
+            assert job["status"] in ("succeeded", "failed"), (answer.text, job)
+        else:
+            assert answer.status_code == 200 and answer.json()["status"] == "canceled", answer.text
+            assert job["status"] == "canceled", job
+    assert any(a.status_code == 200 for a in answers.values())
+
+
 def test_restart_with_jobs_in_flight(tmp_path):
     from app.store.sql import SqlStore
 
@@ -198,8 +215,21 @@ def test_restart_with_jobs_in_flight(tmp_path):
         second.stop()
 
 
-def test_readme_curl_flow_runs_as_written(app_live, tmp_path):
+@pytest.fixture(scope="module")
+def app_live_without_keys(tmp_path_factory):
+    """The embedded default as the README's quick start runs it: loopback, AQF_AUTH=disabled."""
+    d = tmp_path_factory.mktemp("live-nokeys")
+    server = LiveServer(f"sqlite:///{d / 'aqf.sqlite3'}", d / "server.log", workers=2, AQF_AUTH="disabled").start()
+    try:
+        with server.client() as c:
+            yield c
+    finally:
+        server.stop()
+
+
+def test_readme_curl_flow_runs_as_written(app_live_without_keys, tmp_path):
     """The README's curl flow, pasted into bash against the live server (only BASE changes)."""
+    app_live = app_live_without_keys
     import re
     import shutil
     import subprocess

@@ -102,6 +102,28 @@ def test_job_lifecycle(app_store):
     assert app_store.get_result_arrays("missing") is None
 
 
+def test_erasure_takes_the_result_arrays_and_tenants_see_only_their_own(app_store):
+    from sqlalchemy import func, select
+
+    from app.store.sql import result_arrays_t
+    from app.store.tenant import TenantStore
+
+    s = app_store.create_series([SERIES], owner="lab-a")[0]
+    c = app_store.create_config({"name": "c"}, owner="lab-a")
+    _, (job,) = app_store.create_jobs([(s["id"], c["id"])], owner="lab-a")
+    assert _claim(app_store, job["id"])
+    assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result={"theta": [1.0]},
+                                arrays={"curve": [36.1, 36.2]}) is True
+    mine, theirs = TenantStore(app_store, "lab-a"), TenantStore(app_store, "lab-b")
+    assert list(mine.get_result_arrays(job["id"])["curve"]) == [36.1, 36.2]
+    assert theirs.get_result_arrays(job["id"]) is None and theirs.get_result(job["id"]) is None
+    assert theirs.delete_series(s["id"]) is None
+    assert mine.delete_series(s["id"]) == [job["id"]]
+    assert app_store.get_result_arrays(job["id"]) is None and app_store.get_job(job["id"]) is None
+    with app_store.engine.connect() as conn:
+        assert conn.execute(select(func.count()).select_from(result_arrays_t)).scalar_one() == 0
+
+
 def test_failed_job_keeps_its_problem(app_store):
     s, c = _job(app_store)
     _, (job,) = app_store.create_jobs([(s["id"], c["id"])])
