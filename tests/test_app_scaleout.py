@@ -12,6 +12,7 @@ Counts are kept small (tens of subjects) so that the module runs in a few minute
 
 from __future__ import annotations
 
+import base64
 import os
 import time
 from contextlib import ExitStack, contextmanager
@@ -26,6 +27,7 @@ pytestmark = [pytest.mark.postgres, pytest.mark.scaleout]
 SUBJECTS = int(os.environ.get("AQF_SCALEOUT_SUBJECTS", "30"))
 LEASE = 3.0  # seconds: a lost worker's jobs come back within about a lease and a heartbeat
 JOB_TIMEOUT = 15.0  # seconds: far above a one-day fit, even on a loaded machine
+WEBHOOK_SECRET = "whsec_" + base64.b64encode(b"scale-out-secret-key-32-bytes-ok").decode()
 
 
 class Cluster:
@@ -36,7 +38,8 @@ class Cluster:
         self.env = {"AQF_EXECUTOR": "celery", "AQF_BROKER_URL": broker_url, "AQF_DATABASE_URL": database_url,
                     "AQF_LEASE_SECONDS": str(LEASE), "AQF_MAX_ATTEMPTS": "2", "AQF_RETRY_BACKOFF_SECONDS": "0.5",
                     "AQF_CHUNK_SIZE": "5", "AQF_MAX_BODY_BYTES": str(100_000 * (SUBJECTS + 20)),
-                    "AQF_JOB_TIMEOUT_SECONDS": str(JOB_TIMEOUT)}
+                    "AQF_JOB_TIMEOUT_SECONDS": str(JOB_TIMEOUT), "AQF_WEBHOOK_SECRET": WEBHOOK_SECRET,
+                    "AQF_WEBHOOK_ALLOW_PRIVATE": "true", "AQF_WEBHOOK_BASE_DELAY_SECONDS": "0.2"}
         self.apis = [LiveServer(database_url, tmp / f"api{i}.log", workers=1, **self.env) for i in range(apis)]
         self.workers = [CeleryWorker(self.env, tmp / f"worker{i}.log", concurrency=1,
                                      job_function="app_jobfns:poison_or_run") for i in range(workers)]
@@ -191,6 +194,47 @@ def test_two_apis_two_workers_redis(redis_cluster):
 
 def test_two_apis_two_workers_rabbitmq(rabbit_cluster):
     _all_succeed_and_match_the_local_function(rabbit_cluster)
+
+
+def test_the_worker_that_completes_a_job_sends_its_webhooks(redis_cluster):
+    """job.finished from the worker that completed the job; batch.finished once, for the last one."""
+    standardwebhooks = pytest.importorskip("standardwebhooks")
+    from test_report_webhooks import Receiver
+
+    receiver = Receiver([500, 200])
+    verifier = standardwebhooks.Webhook(WEBHOOK_SECRET)
+
+    def events():
+        return [verifier.verify(body, {k.lower(): v for k, v in headers.items()})
+                for headers, body in receiver.requests]
+    try:
+        with redis_cluster.apis[0].client() as c:
+            r = c.post("/v1/jobs", json={"series": {"subject_id": "H1", "unit": "Cel", "start": "2024-03-01T00:00:00Z",
+                                                    "interval_minutes": 5.0, "values": simulated(seed=11)},
+                                         "config": {}, "callback_url": receiver.url})
+            assert r.status_code == 202, r.text
+            job_id = r.json()["id"]
+            _wait_until(lambda: (c.get(f"/v1/jobs/{job_id}").json().get("webhook") or {}).get("state") == "done",
+                        what="the job's webhook")
+            first = events()
+            assert [e["type"] for e in first] == ["job.finished"] * 2  # 500, then retried: 200
+            assert first[0]["data"]["id"] == job_id and first[0]["data"]["status"] == "succeeded"
+            receiver.requests.clear()
+            cid = c.post("/v1/model-configs", json={}).json()["id"]
+            r = c.post("/v1/batches", params={"config_id": cid, "unit": "Cel", "callback_url": receiver.url},
+                       content=csv_text({f"HB{i}": simulated(seed=20 + i) for i in range(7)}),
+                       headers={"content-type": "text/csv"})
+            assert r.status_code == 202, r.text
+            batch_id = r.json()["id"]
+            _wait_until(lambda: (c.get(f"/v1/batches/{batch_id}").json().get("webhook") or {}).get("state") == "done",
+                        timeout=120, what="the batch's webhook")
+            batch_events = events()
+            assert [e["type"] for e in batch_events] == ["batch.finished"]
+            assert batch_events[0]["data"]["counts"]["succeeded"] == 7
+    finally:
+        receiver.close()
+    logs = "".join(w.log_path.read_text() for w in redis_cluster.workers)
+    assert f"job {job_id} succeeded" in logs
 
 
 def test_cancel_queued_and_running_jobs_on_remote_workers(redis_cluster):
