@@ -354,12 +354,55 @@ def ud_rts_smoother(
     return SmootherRun(x_s, U_s, d_s, J_all)
 
 
-def linear_functional_variance(smoothed: SmootherRun, weights: np.ndarray, c: np.ndarray) -> float:
+@njit(cache=True, nogil=True)
+def _functional_variance_kernel(U, d, J, a, c):
+    """The backward pass of :func:`linear_functional_variance` over one span, compiled."""
+    T, n = d.shape
+    Pc = np.empty((T, n))
+    y = np.empty(n)
+    total = 0.0
+    for t in range(T):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += U[t, k, j] * c[k]
+            y[j] = d[t, j] * s
+        cPc = 0.0
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += U[t, i, j] * y[j]
+            Pc[t, i] = s
+            cPc += c[i] * s
+        total += a[t] * a[t] * cPc
+    v = np.empty(n)
+    Jv = np.empty(n)
+    for i in range(n):
+        v[i] = a[T - 1] * Pc[T - 1, i]
+    for k in range(T - 2, -1, -1):
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += J[k, i, j] * v[j]
+            Jv[i] = s
+        if a[k] != 0.0:
+            cJv = 0.0
+            for i in range(n):
+                cJv += c[i] * Jv[i]
+            total += 2.0 * a[k] * cJv
+        for i in range(n):
+            v[i] = a[k] * Pc[k, i] + Jv[i]
+    return total
+
+
+def linear_functional_variance(smoothed: SmootherRun, weights: np.ndarray, c: np.ndarray,
+                               compiled: bool | None = None) -> float:
     """Var(sum_t a[t] c^T x[t] | z) for sample weights a (N,) and a state functional c (n,).
 
     Var = sum_t a_t^2 c^T P[t|N] c + 2 sum_{t<s} a_t a_s c^T J[t] ... J[s-1] P[s|N] c, one
     backward pass with v[t] = a[t] P[t|N] c + J[t] v[t+1]: the cross terms of t are
-    a[t] c^T J[t] v[t+1]. Only the span where a != 0 is visited.
+    a[t] c^T J[t] v[t+1]. Only the span where a != 0 is visited. ``compiled`` (default: the
+    kernels unless :func:`aqf.backend.use_reference`) runs the same pass as one numba call.
     """
     a = np.asarray(weights, dtype=float)
     nz = np.flatnonzero(a)
@@ -367,6 +410,11 @@ def linear_functional_variance(smoothed: SmootherRun, weights: np.ndarray, c: np
         return 0.0
     lo, hi = int(nz[0]), int(nz[-1])
     U, d, J = smoothed.U[lo : hi + 1], smoothed.d[lo : hi + 1], smoothed.J[lo : hi + 1]
+    if compiled is None:
+        compiled = not uses_reference()
+    if compiled:
+        f = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
+        return max(float(_functional_variance_kernel(f(U), f(d), f(J), f(a[lo : hi + 1]), f(c))), 0.0)
     Pc = np.einsum("tij,tj,tkj,k->ti", U, d, U, c)  # P[t|N] c
     total = float(np.sum(a[lo : hi + 1] ** 2 * (Pc @ c)))
     v = a[hi] * Pc[-1]

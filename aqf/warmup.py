@@ -14,7 +14,7 @@ import numpy as np
 
 from ._kernels import ud_filter_fast, window_residuals
 from .observability import observability_structure
-from .smoother import ud_rts_smoother
+from .smoother import linear_functional_variance, ud_rts_smoother
 
 __all__ = ["warmup"]
 
@@ -39,7 +39,8 @@ def warmup(all_sizes: bool = False) -> float:
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))
         window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
-    ud_rts_smoother(S, run, z, compiled=True)  # estimate(smooth=True): the per-day answers
+    smoothed = ud_rts_smoother(S, run, z, compiled=True)  # estimate(smooth=True): the per-day answers
+    linear_functional_variance(smoothed, np.full(12, 1.0 / 12), np.array([0.0, 0.0, 0.0, 1.0]), compiled=True)
     # the same with the measurement noise as a third parameter (its own constant-size kernel)
     noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
     ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)

@@ -124,6 +124,31 @@ def test_variance_of_an_average_equals_the_joint_covariance(two_days):
     assert rel_err(linear_functional_variance(sm, a, c), a @ C @ a) < RTOL_FILTER_VS_KF
 
 
+def test_compiled_functional_variance_equals_the_numpy_pass(two_days):
+    """The numba pass of linear_functional_variance does the numpy loop's arithmetic (sums in
+    another order): a day's average, a difference of two spans with zero weights between them,
+    one sample; of the mean plus the first rotation state (the mean alone is constant here, so
+    a difference of its averages has variance zero up to rounding). The difference cancels
+    terms a thousand times its variance (measured 5.7e-13 apart): the filter-vs-filter
+    tolerance, as for the compiled smoother."""
+    z = two_days[:400]
+    model = aqf.Drcm4(u_star=U_STAR, prior="paper")
+    problem = aqf.prepare(model, z, purpose="estimate")
+    S = problem.model.system(THETA_TRUE)
+    sm = ud_rts_smoother(S, aqf.ud_filter(S, problem.z, sensitivities=False), problem.z)
+    c = np.array([1.0, 0.0, 0.0, 1.0])
+    day = np.zeros(400)
+    day[:288] = 1.0 / 288
+    change = np.zeros(400)
+    change[10:100], change[300:390] = -1.0 / 90, 1.0 / 90
+    single = np.zeros(400)
+    single[123] = 1.0
+    for a in (day, change, single):
+        fast = linear_functional_variance(sm, a, c, compiled=True)
+        ref = linear_functional_variance(sm, a, c, compiled=False)
+        assert fast > 0 and rel_err(fast, ref) < RTOL_FILTER_VS_KF
+
+
 @pytest.mark.parametrize("theta", [THETA_TRUE, (1e-4, 1e-4)])
 def test_compiled_smoother_equals_the_numpy_reference(two_days, theta):
     """The numba kernel performs the same arithmetic as the numpy loop (sums in another

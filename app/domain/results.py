@@ -203,6 +203,24 @@ def _optional_section(doc: dict[str, Any], path: tuple[str, ...]) -> dict[str, A
     return section if isinstance(section, dict) else None
 
 
+def _copy_sections(doc: dict[str, Any], paths: set[tuple[str, ...]]) -> dict[str, Any]:
+    """``doc`` with the dicts along ``paths`` copied (one level each), the rest shared.
+
+    What :func:`split_result` pops from is a copy, so the document it was given stays whole,
+    without a deep copy of every array.
+    """
+    out = dict(doc)
+    for path in paths:
+        parent = out
+        for key in path:
+            child = parent.get(key) if isinstance(parent, dict) else None
+            if not isinstance(child, dict):
+                break
+            parent[key] = child = dict(child)
+            parent = child
+    return out
+
+
 def split_result(result: dict[str, Any], series: dict[str, Any]) -> tuple[dict[str, Any], dict[str, list]]:
     """A result document -> (summary without per-sample arrays, the arrays by name).
 
@@ -210,7 +228,7 @@ def split_result(result: dict[str, Any], series: dict[str, Any]) -> tuple[dict[s
     diagnostics) and the time axis (``start``, ``interval_minutes``, ``zone``) the sample
     times are made from. A document of another shape is kept whole.
     """
-    summary = copy.deepcopy(result)
+    summary = _copy_sections(result, {path for path, _ in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS} | set(TIME_FIELDS))
     arrays = {}
     try:
         for path, key in ARRAY_FIELDS:
