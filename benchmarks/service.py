@@ -51,11 +51,17 @@ def identify_many_rate(subjects: dict[str, list[float]], n_jobs: int) -> float:
 
 
 def run_config(tmp: Path, csv: str, n: int, *, executor: str, broker: str | None, workers: int,
-               chunk_size: int, submit_only: bool = False) -> dict:
+               chunk_size: int, store: str = "postgresql", submit_only: bool = False) -> dict:
     with ExitStack() as stack:
-        db, drop = postgres_database("aqf_bench")
-        stack.callback(drop)
-        env = {"AQF_EXECUTOR": executor, "AQF_CHUNK_SIZE": str(chunk_size), "AQF_MAX_BODY_BYTES": str(2**31 - 1)}
+        if store == "sqlite":
+            db = f"sqlite:///{tmp / f'bench-{time.monotonic_ns()}.sqlite3'}"
+        else:
+            db, drop = postgres_database("aqf_bench")
+            stack.callback(drop)
+        # the per-tenant quotas are raised to the batch: they guard a shared service, not a benchmark
+        env = {"AQF_EXECUTOR": executor, "AQF_CHUNK_SIZE": str(chunk_size), "AQF_MAX_BODY_BYTES": str(2**31 - 1),
+               "AQF_QUOTA_SUBJECTS_PER_BATCH": str(max(n, 1)), "AQF_QUOTA_QUEUED_JOBS": str(max(n, 1)),
+               "AQF_QUOTA_REQUESTS_PER_MINUTE": str(10**6)}
         if broker == "redis":
             redis = PrivateRedis(tmp).start()
             stack.callback(redis.stop)
@@ -86,7 +92,9 @@ def run_config(tmp: Path, csv: str, n: int, *, executor: str, broker: str | None
                 return out
             b = wait_batch(c, r.json()["id"], timeout=3600)
             elapsed = time.perf_counter() - t0
-            out.update(elapsed_s=elapsed, rate=n / elapsed, counts=b["counts"], **store_sizes(db, n))
+            out.update(elapsed_s=elapsed, rate=n / elapsed, counts=b["counts"])
+            if store != "sqlite":
+                out.update(store_sizes(db, n))
             return out
 
 
@@ -111,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--brokers", nargs="+", choices=["redis", "rabbitmq"], default=["redis", "rabbitmq"])
     ap.add_argument("--workers", nargs="+", type=int, default=[1, 2], help="Celery worker processes to compare")
     ap.add_argument("--local-workers", type=int, default=2, help="processes of the local executor")
+    ap.add_argument("--stores", nargs="+", choices=["sqlite", "postgresql"], default=["postgresql"],
+                    help="stores of the local executor (Celery runs on PostgreSQL)")
     ap.add_argument("--chunk-sizes", nargs="+", type=int, default=[25], help="AQF_CHUNK_SIZE values to compare")
     ap.add_argument("--submit-subjects", type=int, default=0, help="also time accepting a CSV batch of this many")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
@@ -126,25 +136,26 @@ def main(argv: list[str] | None = None) -> int:
             numbers["identify_many"] = ref
             rows.append((f"identify_many, {args.local_workers} processes (identify only)", ref, None, ""))
             for executor in args.executor:
-                configs = [(None, args.local_workers, 0)] if executor == "local" else [
-                    (b, w, ch) for b in args.brokers for w in args.workers for ch in args.chunk_sizes]
-                for broker, workers, chunk in configs:
-                    label = (f"local executor, {workers} processes" if executor == "local"
+                configs = [(st, None, args.local_workers, 0) for st in args.stores] if executor == "local" else [
+                    ("postgresql", b, w, ch) for b in args.brokers for w in args.workers for ch in args.chunk_sizes]
+                for store, broker, workers, chunk in configs:
+                    label = (f"local executor, {workers} processes, {store}" if executor == "local"
                              else f"celery/{broker}, {workers} worker(s), chunk {chunk}")
                     res = run_config(tmp, csv, args.subjects, executor=executor, broker=broker, workers=workers,
-                                     chunk_size=chunk or 1)
+                                     chunk_size=chunk or 1, store=store)
                     numbers[label] = res
-                    rows.append((label, res["rate"], res["submit_s"], json.dumps(res["bytes_per_subject_day"])))
+                    rows.append((label, res["rate"], res["submit_s"], json.dumps(res.get("bytes_per_subject_day", ""))))
                     print(f"  {label}: {res['rate']:.1f} subject-days/s (submit {res['submit_s']:.2f} s)", flush=True)
         if args.submit_subjects:
             big = csv_text(cohort(args.submit_subjects, seed=7))
             for executor in args.executor:
                 broker = None if executor == "local" else args.brokers[0]
-                res = run_config(tmp, big, args.submit_subjects, executor=executor, broker=broker, workers=1,
-                                 chunk_size=args.chunk_sizes[0], submit_only=True)
-                label = f"accept a {args.submit_subjects}-subject CSV ({len(big) / 1e6:.0f} MB), {executor}"
-                numbers[label] = res
-                rows.append((label, None, res["submit_s"], ""))
+                for store in (args.stores if executor == "local" else ["postgresql"]):
+                    res = run_config(tmp, big, args.submit_subjects, executor=executor, broker=broker, workers=1,
+                                     chunk_size=args.chunk_sizes[0], store=store, submit_only=True)
+                    label = f"accept a {args.submit_subjects}-subject CSV ({len(big) / 1e6:.0f} MB), {executor}, {store}"
+                    numbers[label] = res
+                    rows.append((label, None, res["submit_s"], ""))
     print("load after:", os.getloadavg())
     print(f"\n{'configuration':58s} {'subject-days/s':>15s} {'vs identify_many':>17s} {'submit s':>9s}  store bytes/subject-day")
     ref = numbers.get("identify_many")

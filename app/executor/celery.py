@@ -38,8 +38,8 @@ from typing import Any, Callable
 
 from ..store.base import JobStore
 from .base import Executor, ExecutorUnavailable
-from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, compute, import_string, inputs_missing_problem, is_data_error,
-                     job_inputs, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
+from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, compute, import_string, inputs_missing_problem,
+                     is_data_error, job_inputs, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
 
 log = logging.getLogger("app.executor")
 
@@ -236,6 +236,7 @@ class _WorkerRuntime:
         self.policy = LeasePolicy.from_settings(settings)
         self.timeout = float(settings.job_timeout_seconds)
         self.identity = worker_identity("celery")
+        self.configs = ConfigCache()
         from ..domain.notify import Notifier
 
         self.notifier = Notifier(self.store, settings) if settings.webhook_secret else None  # webhooks
@@ -286,7 +287,7 @@ def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) ->
     job = _retrying(lambda: rt.store.get_job(job_id))
     if job is None or job["status"] != "running" or job["worker_id"] != worker_id:
         return
-    inputs = _retrying(lambda: job_inputs(rt.store, job))
+    inputs = _retrying(lambda: job_inputs(rt.store, job, rt.configs))
     if inputs is None:
         _complete(rt, worker_id, job_id, "failed", error=inputs_missing_problem(job_id))
         return

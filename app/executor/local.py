@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
-from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, inputs_missing_problem, is_data_error, job_inputs,
-                     timeout_problem, unstorable_problem, with_instance, worker_identity, worker_main)
+from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, inputs_missing_problem, is_data_error,
+                     job_inputs, timeout_problem, unstorable_problem, with_instance, worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -70,6 +70,7 @@ class LocalExecutor(Executor):
         self.notifier = notifier  # told of every job that finished (webhooks)
         self.policy = policy
         self.worker_id = worker_identity("local")
+        self._configs = ConfigCache()
         self._next_housekeeping = 0.0
         self._housekept = False
         self.n_workers = max(1, int(workers))
@@ -225,6 +226,10 @@ class LocalExecutor(Executor):
         if job_id != w.job_id:  # an answer for a job we gave up on
             return
         w.job_id = None
+        try:  # the worker computes its next job while this one's result is written
+            self._dispatch()
+        except Exception:  # the store refused the claim: the next step dispatches again
+            log.warning("could not hand the next job to a worker; retrying", exc_info=True)
         done = self._finish(job_id, status, **with_instance(outcome, job_id))
         log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
 
@@ -325,7 +330,7 @@ class LocalExecutor(Executor):
             return False
         if not self.store.claim_jobs([job_id], self.worker_id, self.policy.lease_seconds):
             return False
-        inputs = job_inputs(self.store, job)
+        inputs = job_inputs(self.store, job, self._configs)
         if inputs is None:
             self._finish(job_id, "failed", error=inputs_missing_problem(job_id))
             return False

@@ -83,10 +83,30 @@ def compute(fn: Callable[..., Any], series: dict[str, Any], config: dict[str, An
     return "succeeded", {"result": summary, "arrays": arrays}
 
 
-def job_inputs(store: Any, job: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]] | None:
+class ConfigCache:
+    """The model configs a worker has read, by id: a config is never changed or deleted, and
+    the jobs of a batch share one, so each is read from the store once (a round trip per job
+    less). Bounded: emptied when full."""
+
+    def __init__(self, size: int = 256):
+        self.size, self._configs = size, {}
+
+    def get(self, store: Any, config_id: str) -> dict[str, Any] | None:
+        config = self._configs.get(config_id)
+        if config is None:
+            config = store.get_config(config_id)
+            if config is not None:
+                if len(self._configs) >= self.size:
+                    self._configs.clear()
+                self._configs[config_id] = config
+        return config
+
+
+def job_inputs(store: Any, job: dict[str, Any],
+               configs: ConfigCache) -> tuple[dict[str, Any], dict[str, Any]] | None:
     """The plain series payload and config of a job, or None if either is gone."""
     series = store.get_series(job["series_id"])
-    config = store.get_config(job["config_id"])
+    config = configs.get(store, job["config_id"])
     if series is None or config is None:
         return None
     return {k: v for k, v in series.items() if k not in ("id", "owner", "created_at")}, config["config"]
