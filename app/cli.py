@@ -1,5 +1,6 @@
-"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf fit`` (one job, no server), ``aqf simulate``
-(demo data) and ``aqf submit`` (a cohort to a running server)."""
+"""The ``aqf`` command: ``aqf serve`` (the service), ``aqf worker`` (a Celery worker of the service),
+``aqf fit`` (one job, no server), ``aqf simulate`` (demo data) and ``aqf submit`` (a cohort to a running
+server)."""
 
 from __future__ import annotations
 
@@ -35,10 +36,19 @@ def _serve(args: argparse.Namespace) -> int:
     if settings.auth == "disabled":
         logging.getLogger("app").warning("AQF_AUTH=disabled: every request is the tenant 'local', no key is "
                                          "asked for (allowed on the loopback address %s only)", args.host)
+    # The port is bound before the app starts: a second server whose port is taken stops
+    # here, before it has touched any job.
+    try:
+        sock = _bind(args.host, args.port)
+    except OSError as e:
+        logging.getLogger("app").error("refusing to start: cannot listen on %s:%d: %s", args.host, args.port,
+                                       e.strerror or type(e).__name__)
+        return 2
     app = create_app(settings)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log,
-                log_config=logs.log_config(args.log_level),
-                http=protocol_with_header_timeout(settings.header_timeout_seconds))
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log,
+                            log_config=logs.log_config(args.log_level),
+                            http=protocol_with_header_timeout(settings.header_timeout_seconds))
+    uvicorn.Server(config).run(sockets=[sock])
     return 0
 
 
@@ -109,6 +119,65 @@ def _keys(args: argparse.Namespace) -> int:
     finally:
         store.dispose()
     return 0
+
+
+def _bind(host: str, port: int):
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
+
+
+def _worker(args: argparse.Namespace) -> int:
+    """A Celery worker: ``--concurrency`` processes, each with one BLAS thread and warm kernels."""
+    import os
+    import socket
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # before numpy is loaded
+    from pydantic import ValidationError
+
+    from . import logs
+    from .executor.celery import QUEUE, configure_worker, make_celery
+    from .executor.worker import DEFAULT_JOB_FUNCTION
+    from .settings import get_settings
+
+    try:
+        settings = get_settings()
+    except ValidationError as e:
+        sys.stderr.write(f"aqf worker: bad AQF_* settings:\n{e}\n")
+        return 2
+    app = make_celery(settings)
+    if args.ping:
+        return _ping_worker(app, socket.gethostname())
+    logs.configure(args.log_level)
+    configure_worker(app, settings, args.job_function or DEFAULT_JOB_FUNCTION)
+    concurrency = args.concurrency or settings.workers
+    app.worker_main(["worker", f"--concurrency={concurrency}", f"--loglevel={args.log_level.upper()}", "-Q", QUEUE,
+                     "--pool=prefork", "--without-gossip", "--without-mingle",
+                     f"--hostname=aqf-{os.getpid()}@{socket.gethostname()}"])
+    return 0
+
+
+def _ping_worker(app, host: str) -> int:
+    """Health check: 0 when a worker on this host answers a ping through the broker."""
+    try:
+        replies = app.control.ping(timeout=3.0)
+    except Exception as e:  # noqa: BLE001 - the broker is down: unhealthy
+        sys.stderr.write(f"aqf worker --ping: {type(e).__name__}\n")
+        return 1
+    ok = any(name.endswith("@" + host) for reply in replies for name in reply)
+    if not ok:
+        sys.stderr.write(f"aqf worker --ping: no worker on {host} answered\n")
+    return 0 if ok else 1
 
 
 #: Exit codes of ``aqf fit``: every subject fitted; some not; none (or the input unreadable).
@@ -269,6 +338,12 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=True)
     s.set_defaults(func=_serve)
+    w = sub.add_parser("worker", help="run a Celery worker for AQF_EXECUTOR=celery (AQF_BROKER_URL, AQF_DATABASE_URL)")
+    w.add_argument("--concurrency", type=int, default=None, help="worker processes (default AQF_WORKERS)")
+    w.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    w.add_argument("--ping", action="store_true", help="health check: exit 0 if a worker on this host answers")
+    w.add_argument("--job-function", default=None, help=argparse.SUPPRESS)  # stand-in job functions of the tests
+    w.set_defaults(func=_worker)
     f = sub.add_parser("fit", help="fit every subject of a file without a server; JSON to stdout",
                        description="Exit codes: 0 every subject fitted; 3 some subjects could not be read or "
                                    "fitted (each reported on stderr); 2 none (the problem on stderr).")

@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 import pytest
-from app_helpers import START, LiveServer, csv_text, series_json, simulated, skip_unless_ci, wait_batch, wait_job
+from app_helpers import (START, LiveServer, csv_text, series_json, simulated, skip_unless_ci, submit_csv_batch,
+                         wait_batch, wait_job)
 
 import aqf
 
@@ -171,6 +172,23 @@ def test_cancel_jobs(app_live):
     assert b["done"] and b["counts"]["canceled"] == len(canceled) and b["counts"]["succeeded"] == 30 - len(canceled)
 
 
+def test_cancel_meeting_the_claim_never_refuses_a_queued_or_running_job(app_live):
+    """DELETE oldest first, while the dispatcher claims the same jobs: only a finished job answers 409."""
+    cid = app_live.post("/v1/model-configs", json={}).json()["id"]
+    specs = [{"series": series_json(simulated(seed=900 + i, n=288)), "config_id": cid} for i in range(40)]
+    r = app_live.post("/v1/batches", json=specs)
+    assert r.status_code == 202, r.text
+    answers = {job_id: app_live.delete(f"/v1/jobs/{job_id}") for job_id in r.json()["job_ids"]}
+    for job_id, answer in answers.items():
+        job = wait_job(app_live, job_id)
+        if answer.status_code == 409:
+            assert job["status"] in ("succeeded", "failed"), (answer.text, job)
+        else:
+            assert answer.status_code == 200 and answer.json()["status"] == "canceled", answer.text
+            assert job["status"] == "canceled", job
+    assert any(a.status_code == 200 for a in answers.values())
+
+
 def test_restart_with_jobs_in_flight(tmp_path):
     from app.store.sql import SqlStore
 
@@ -290,3 +308,50 @@ def test_problems_through_the_real_server(app_live):
                    422, "values[1]")
     assert_problem(app_live.get("/v1/jobs/unknown"), 404, "id")
     assert_problem(app_live.get("/v1/jobs?status=lost"), 422, "status")
+
+
+def test_a_second_server_whose_port_is_taken_exits_before_touching_a_job(tmp_path):
+    import subprocess
+    import sys
+
+    from app.store.sql import SqlStore
+    from app_helpers import REPO
+
+    db = f"sqlite:///{tmp_path / 'two.sqlite3'}"
+    first = LiveServer(db, tmp_path / "first.log", workers=1).start()
+    try:
+        with first.client() as c:
+            batch = submit_csv_batch(c, {f"T{i:02d}": simulated(seed=700 + i) for i in range(8)})
+            second = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(first.port)], cwd=REPO,
+                                    env={**__import__("os").environ, "AQF_DATABASE_URL": db}, capture_output=True,
+                                    text=True, timeout=60)
+            assert second.returncode == 2 and "cannot listen" in second.stderr, second.stderr
+            b = wait_batch(c, batch["id"])
+            assert b["counts"]["succeeded"] == 8, b
+    finally:
+        first.stop()
+    store = SqlStore(db)
+    jobs = [store.get_job(j) for j in batch["job_ids"]]
+    store.dispose()
+    assert len({j["worker_id"] for j in jobs}) == 1 and all(j["attempts"] == 1 for j in jobs)
+
+
+def test_two_servers_on_one_database_share_the_queue(tmp_path):
+    from app.store.sql import SqlStore
+
+    db = f"sqlite:///{tmp_path / 'shared.sqlite3'}"
+    a = LiveServer(db, tmp_path / "a.log", workers=1).start()
+    b = LiveServer(db, tmp_path / "b.log", workers=1, AQF_LEASE_SECONDS="3").start()
+    try:
+        with a.client() as ca, b.client() as cb:
+            batch = submit_csv_batch(ca, {f"U{i:02d}": simulated(seed=800 + i) for i in range(24)})
+            done = wait_batch(cb, batch["id"])  # progress is the same through either server
+            assert done["counts"]["succeeded"] == 24, done
+    finally:
+        a.stop()
+        b.stop()
+    store = SqlStore(db)
+    jobs = [store.get_job(j) for j in batch["job_ids"]]
+    results = [store.get_result(j) for j in batch["job_ids"]]
+    store.dispose()
+    assert all(j["attempts"] == 1 for j in jobs) and all(r is not None for r in results)

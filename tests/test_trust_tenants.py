@@ -178,7 +178,7 @@ def test_size_quotas_name_the_setting(tmp_path):
 
 # ----------------------------------------------------------------------------- erasure
 def test_delete_series_erases_what_is_derived_from_it(app_client, app_null_executor):
-    from app.store.sql import jobs_t, results_t
+    from app.store.sql import jobs_t, result_arrays_t, results_t
 
     c = app_client
     store = c.app.state.store
@@ -188,7 +188,8 @@ def test_delete_series_erases_what_is_derived_from_it(app_client, app_null_execu
     jid = c.post("/v1/jobs", json={"series_id": sid, "config_id": cid}).json()["id"]
     batch = c.post("/v1/batches", json=[{"series_id": sid, "config_id": cid}, {"series_id": keep, "config_id": cid}])
     bid, (bj_erased, bj_kept) = batch.json()["id"], batch.json()["job_ids"]
-    assert store.claim_job(jid) and store.finish_job(jid, "succeeded", result={"theta": {}})
+    assert store.claim_jobs([jid], "w1", 30.0) == [jid]
+    assert store.finish_job(jid, "succeeded", worker_id="w1", result={"theta": {}}, arrays={"curve": [36.5]})
     r = c.delete(f"/v1/series/{sid}")
     assert r.status_code == 204 and r.content == b""
     assert_problem(c.get(f"/v1/series/{sid}"), 404)
@@ -197,6 +198,7 @@ def test_delete_series_erases_what_is_derived_from_it(app_client, app_null_execu
     assert set(app_null_executor.canceled) >= {jid, bj_erased}
     with store.engine.connect() as conn:
         assert conn.execute(results_t.select().where(results_t.c.job_id == jid)).first() is None
+        assert conn.execute(result_arrays_t.select().where(result_arrays_t.c.job_id == jid)).first() is None
         assert conn.execute(jobs_t.select().where(jobs_t.c.series_id == sid)).first() is None
     b = c.get(f"/v1/batches/{bid}").json()
     assert b["total"] == 1 and c.get(f"/v1/jobs/{bj_kept}").status_code == 200

@@ -78,7 +78,7 @@ async def read_batch_upload(
                          "in `items` (status `rejected` with its problem): 202 when at least one job was "
                          "submitted, 422 listing every subject's problem when none was. A JSON list of job "
                          "specs is accepted whole or refused whole.",
-             responses=problem_responses(404, post=True),
+             responses=problem_responses(404, 503, post=True),
              openapi_extra={"requestBody": {"required": True, "content": upload_bodies(
                  **{"application/json": _JOB_SPECS, "multipart/form-data": _MULTIPART})}})
 async def create_batch(body: Annotated[BatchUpload, Depends(read_batch_upload)], response: Response,

@@ -27,7 +27,9 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
         (415, "Unsupported Content-Type"),
         (422, "Invalid input (the field and the reason are named); on a POST also: an Idempotency-Key "
               "reused with another request"),
-        (429, "Over a quota of the tenant (requests per minute, queued jobs); see Retry-After"))
+        (429, "Over a quota of the tenant (requests per minute, queued jobs); see Retry-After"),
+        (503, "The executor cannot take jobs now (its broker is down): nothing was created; "
+              "retry after Retry-After seconds"))
 }
 #: What every /v1 route may answer; a POST adds 409, 413, 415.
 EVERY_ROUTE = (400, 401, 422, 429)

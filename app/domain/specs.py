@@ -180,13 +180,16 @@ def submit_jobs(specs: list[JobSpec], *, store: TenantStore, executor: Executor,
                 quotas: Quotas, batch_callback_url: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
     """Store the new series and configs, queue one job per spec (a batch record with ``batch``), submit them.
 
-    The quotas are checked first: nothing is stored when one is exceeded. Callbacks are
-    registered before any job is submitted, so none can finish unannounced.
+    The quotas are checked first, then the executor is asked whether it can take jobs now (its
+    broker may be down): when either refuses (429, 503 :class:`ExecutorUnavailable`), nothing
+    is stored. Callbacks are registered before any job is submitted, so none can finish
+    unannounced. The jobs are submitted together, so an executor can send a batch in chunks.
     """
     field = "jobs" if batch else "series"
     quotas.check_series([s.series for s in specs],
                         [f"jobs[{i}].series" if batch else "series" for i in range(len(specs))])
     quotas.check_submission(specs, store, field=field)
+    executor.ensure_available()
     new_series = [s for s in specs if s.series_id is None]
     if new_series:
         for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):
@@ -200,6 +203,5 @@ def submit_jobs(specs: list[JobSpec], *, store: TenantStore, executor: Executor,
             store.set_webhook(f"job:{job['id']}", spec.callback_url)
     if batch_id is not None and batch_callback_url:
         store.set_webhook(f"batch:{batch_id}", batch_callback_url)
-    for job in jobs:
-        executor.submit(job["id"])
+    executor.submit_many([job["id"] for job in jobs])
     return batch_id, jobs

@@ -56,6 +56,11 @@ class TenantStore:
             return None
         return self.store.get_result(job_id)
 
+    def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
+        if self.get_job(job_id) is None:
+            return None
+        return self.store.get_result_arrays(job_id)
+
     def get_batch(self, batch_id: str) -> dict[str, Any] | None:
         return self.store.get_batch(batch_id, owner=self.owner)
 
