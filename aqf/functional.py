@@ -26,7 +26,7 @@ from .errors import SeriesTooShortError
 from .lqg import LqgSystem, ParametrisedModel, Purpose, check_series, check_theta
 from .observability import (
     ObservabilityStructure,
-    check_nonsingular,
+    check_observable,
     observability_indices,
     observability_matrix,
     observability_matrix_derivative,
@@ -233,8 +233,8 @@ def residuals_from_run(problem: Problem, system: LqgSystem, run: UDFilterRun, *,
     """
     structure = problem.structure
     z = problem.z
+    check_observable(system.Phi, system.H, structure)  # W* is multiplied, never inverted: its rows must be independent
     W = observability_matrix(system.Phi, system.H, structure)
-    check_nonsingular(W)
     window_residuals = window_residuals_reference if uses_reference() else _kernels.window_residuals
     eps, deps, present = window_residuals(z, structure, run.g, run.dg, W, burn_in, system=system)
     if present == 0:

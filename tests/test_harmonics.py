@@ -69,10 +69,11 @@ def test_zero_drift_is_the_constant_mean(day):
     )
 
 
-# (K, drift, theta): theta0 where the AQF window is numerically observable, and typical theta
+# (K, drift, theta): theta0 (for K = 3 there cond(W*) = 3.4e14) and typical theta
 CASES = [
     (2, False, (1e-4, 1e-4)),
     (2, False, (0.01, 0.3)),
+    (3, False, (1e-4, 1e-4)),
     (3, False, (0.005, 0.1)),
     (3, False, (0.01, 0.3)),
     (1, True, (1e-4, 1e-4, 0.05)),
@@ -100,12 +101,19 @@ def test_aqf_gradient_and_likelihood_vs_mpmath(day, K, drift, theta):
     assert np.max(np.abs(ll.gradient - dL_mp)) <= RTOL_EXTENDED * np.max(np.abs(dL_mp))
 
 
-def test_three_harmonics_at_theta0_is_reported_unobservable(day):
-    """K = 3 at tau = 5 min and lambda = 1e-4: the 8-sample AQF window cannot separate the
-    8 h harmonic from the slow states (cond(W) = 3.4e14, below float64's resolution of
-    singular values); a clear UnobservableError, not a number."""
-    with pytest.raises(aqf.UnobservableError):
-        aqf.aqf_value(aqf.Drcm(harmonics=3), THETA0, day)
+def test_three_harmonics_at_theta0(day):
+    """K = 3 at tau = 5 min and lambda = 1e-4: cond(W*) = 3.4e14, yet the AQF multiplies W*
+    and never inverts it (its value matches the oracle above). The search compares theta0
+    with the model's candidates and fits from the best; started at theta0 without the
+    search, the AQF ends on a bound (not converged, an ``on_bound`` warning naming lambda),
+    a flagged fit rather than an error."""
+    model = aqf.Drcm(harmonics=3)
+    assert np.isfinite(aqf.aqf_value(model, THETA0, day))
+    fit = aqf.identify(model, day, method="aqf", theta0=THETA0)
+    assert fit.converged and not any(fit.on_bound)
+    lone = aqf.identify(model, day, method="aqf", theta0=THETA0, search=None)
+    assert not lone.converged
+    assert any(w.code == "on_bound" and "lambda" in w.message for w in lone.warnings)
 
 
 def _two_harmonic_curve(t, phase1, a2, phase2):

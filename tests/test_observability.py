@@ -25,6 +25,7 @@ from mpmath import mp, mpf
 import aqf
 from aqf.lqg import LqgSystem
 from aqf.observability import (
+    check_observable,
     observability_indices,
     observability_matrix,
     observability_matrix_derivative,
@@ -249,3 +250,22 @@ def _check_block_companion(f):
             assert rel_err(f.Phi[r], I[r + 1], floor=1.0) < tol
     for j, r in starts.items():
         assert rel_err(f.H[j], I[r], floor=1.0) < tol
+
+
+def test_clustered_eigenvalues_are_observable_without_forming_w():
+    """K = 3 harmonics at tau = 5 min, lambda = 1e-4: cond(W*) = 3.4e14, beyond what the
+    singular values of W* resolve, yet every staircase step keeps a part of ~lambda tau;
+    at lambda = 0 (x3 and x4 both constant) the step is at rounding level and refused."""
+    model = aqf.Drcm(harmonics=3, prior="diffuse").prior_for("aqf", np.zeros((300, 1)))
+    S = model.system(np.array([1e-4, 1e-4]))
+    structure = observability_structure((S.n,))
+    assert np.linalg.cond(observability_matrix(S.Phi, S.H, structure)) > 1e14
+    check_observable(S.Phi, S.H, structure)
+    Phi = S.Phi.copy()
+    Phi[2, 2] = 1.0
+    with pytest.raises(aqf.UnobservableError, match="not observable") as exc:
+        check_observable(Phi, S.H, structure)
+    assert exc.value.field == "theta"
+    S4 = _drcm4_like(1.0)
+    with pytest.raises(aqf.UnobservableError):
+        check_observable(S4.Phi, S4.H, observability_structure((4,)))
