@@ -232,6 +232,10 @@ class ModelConfigCreate(_In):
     harmonics: int | Literal["auto"] = Field(
         default=1, description='harmonics of the circadian wave (1 = the 4dDRCM); "auto": fit 1, 2, 3 and the '
                                'drifting daily mean, choose by BIC (result model_choice)')
+    timezone: str | None = Field(
+        default=None, max_length=64,
+        description="IANA zone (e.g. Europe/Berlin) of the local calendar days of the per-day rows (`days`: a day "
+                    "across a daylight-saving change has 23 or 25 hours); default the series' zone")
 
     model_config = ConfigDict(
         extra="forbid",
@@ -469,7 +473,8 @@ class CosinorSummary(BaseModel):
 
 
 class DayPublic(BaseModel):
-    date: str = Field(description="local calendar date, YYYY-MM-DD (the series' own UTC offset)")
+    date: str = Field(description="local calendar date, YYYY-MM-DD, in the config's timezone (default the series' "
+                                  "zone: its IANA zone, else the UTC offset of its start)")
     daily_mean: float | None = Field(description="average of the smoothed daily mean over the day, Cel")
     daily_mean_std: float | None
     change: float | None = Field(default=None, description="daily_mean minus the previous day's, Cel")

@@ -60,12 +60,9 @@ def resolve_zone(start: datetime, tz: str | tzinfo | None) -> tzinfo | None:
         return start.tzinfo
     if isinstance(tz, tzinfo):
         return tz
-    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+    from .io.timeparse import zone_info
 
-    try:
-        return ZoneInfo(str(tz))
-    except (ZoneInfoNotFoundError, ValueError) as exc:
-        raise InputError(f"tz must be an IANA time zone name such as 'Europe/Berlin', got {tz!r}", field="tz") from exc
+    return zone_info(tz, field="tz")
 
 
 def _local(start: datetime, zone: tzinfo | None, minutes: float) -> datetime:

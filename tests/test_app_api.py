@@ -248,6 +248,8 @@ def test_bad_unknown_model(app_client):
     ({"method": "mle", "optimizer": "least_squares"}, "optimizer"),
     ({"noise_std": 1e200}, "noise_std"),  # R overflows to inf: the library's R is named as the request's noise_std
     ({"prior": "auto", "u_star": 36.0}, "u_star"),
+    ({"timezone": "Europe/Berlinn"}, "timezone"),
+    ({"timezone": "../etc/passwd"}, "timezone"),
 ])
 def test_bad_theta0_or_bounds_outside_domain(app_client, cfg, field):
     assert_problem(app_client.post("/v1/model-configs", json=cfg), 422, field)
@@ -270,6 +272,8 @@ def test_library_errors_name_the_inline_config_fields(app_client):
     assert "default bounds" in doc["detail"]
     body = {"series": series_json(GOOD), "config": {"bounds": {"lambda": [1e-5, 1], "sigma": [2.0, 1.0]}}}
     assert_problem(app_client.post("/v1/jobs", json=body), 422, "config.bounds.sigma")
+    body = {"series": series_json(GOOD), "config": {"timezone": "Mars/Olympus"}}
+    assert "IANA" in assert_problem(app_client.post("/v1/jobs", json=body), 422, "config.timezone")["detail"]
 
 
 def test_bad_multipart_batch_fields(app_client):

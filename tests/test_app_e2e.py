@@ -89,6 +89,37 @@ def test_json_upload_submit_poll_result(app_live):
     assert_result_matches(res, fit, est)
 
 
+def test_day_rows_across_the_spring_dst_change_in_berlin(app_live):
+    """852 samples from 2024-03-30 00:00 +01:00: in Europe/Berlin the 31st has 23 hours (276
+    samples) and the clock of the wave's peak moves an hour later with CEST; in the series'
+    own fixed offset every day has 288 samples and the same peak clock."""
+    from datetime import datetime, timedelta, timezone
+
+    start = datetime(2024, 3, 30, 0, 0, tzinfo=timezone(timedelta(hours=1)))
+    body = {"series": series_json(simulated(seed=12, n=852), start=start), "config": {"method": "mle"}}
+    rows = {}
+    for zone in ("Europe/Berlin", None):
+        r = app_live.post("/v1/jobs", json={**body, "config": {**body["config"], "timezone": zone}})
+        assert r.status_code == 202, r.text
+        job = wait_job(app_live, r.json()["id"])
+        assert job["status"] == "succeeded", job
+        res = app_live.get(f"/v1/jobs/{job['id']}/result").json()
+        assert res["model"]["timezone"] == zone
+        rows[zone] = res["days"]
+    berlin, fixed = rows["Europe/Berlin"], rows[None]
+    assert [(d["date"], d["n_samples"]) for d in berlin] == [("2024-03-30", 288), ("2024-03-31", 276),
+                                                             ("2024-04-01", 288)]
+    assert [(d["date"], d["n_samples"]) for d in fixed] == [("2024-03-30", 288), ("2024-03-31", 288),
+                                                            ("2024-04-01", 276)]
+
+    def minutes(clock):
+        h, m = map(int, clock.split(":"))
+        return 60 * h + m
+
+    assert minutes(berlin[2]["acrophase_clock"]) - minutes(berlin[0]["acrophase_clock"]) == 60
+    assert fixed[2]["acrophase_clock"] == fixed[0]["acrophase_clock"] == berlin[0]["acrophase_clock"]
+
+
 def test_csv_fahrenheit_upload_and_inline_config(app_live):
     cel = simulated(seed=12)
     fahr = [c * 9 / 5 + 32 for c in cel]

@@ -74,6 +74,34 @@ def test_run_job_reports_the_smoother_and_the_days():
     assert res["days"][1]["daily_mean"] == pytest.approx(est.days[1].daily_mean, rel=1e-9)
 
 
+def test_run_job_counts_the_days_in_the_config_timezone():
+    """The config's IANA zone is the library's tz of the per-day rows: the same rows as
+    aqf.estimate(..., tz=zone) on the series' fixed +02:00 offset."""
+    values: list = simulated(seed=47, n=600)
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({"timezone": "America/New_York", "method": "mle"}))
+    z = np.array(values, dtype=float)
+    fit = aqf.identify(aqf.Drcm4(), z, method="mle")
+    est = aqf.estimate(aqf.Drcm4(), fit.theta, z, start=START, smooth=True, tau=5.0, tz="America/New_York")
+    assert [d["date"] for d in res["days"]] == [r.date.isoformat() for r in est.days] == [
+        "2024-02-29", "2024-03-01", "2024-03-02"]
+    assert [d["n_samples"] for d in res["days"]] == [r.n_samples for r in est.days] == [84, 288, 228]
+    assert [d["acrophase_clock"] for d in res["days"]] == [r.acrophase_clock for r in est.days]
+
+
+@pytest.mark.parametrize("n", [10, 14, 144])
+def test_automatic_harmonics_on_a_short_recording_fits_what_it_can(n):
+    """Fewer samples than a candidate needs leave that candidate out (K = 2 needs 12 and
+    K = 3 16 measured samples) instead of failing the job; the AQF then fits the choice."""
+    series = parse_series_json(series_json(simulated(seed=48, n=n), start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({"harmonics": "auto"}))
+    json.dumps(res, allow_nan=False)
+    fitted = [(c["harmonics"], c["drift"]) for c in res["model_choice"]]
+    need = {(1, False): 8, (2, False): 12, (3, False): 16, (1, True): 8}
+    assert fitted == [k for k in [(1, False), (2, False), (3, False), (1, True)] if need[k] <= n]
+    assert (res["model"]["harmonics"], res["model"]["drift"]) in fitted
+
+
 def test_a_single_local_day_has_no_day_rows():
     series = parse_series_json(series_json(simulated(seed=44, n=200), start=START), tolerance=0.1)
     assert run_job(series, parse_config_json({}))["days"] is None

@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import ValidationError
 
 import aqf
+import aqf.io.timeparse
 
 from ..problems import ProblemError, field_error, invalid, pydantic_errors, unobservable
 from ..schemas import ModelConfigCreate
@@ -137,11 +138,13 @@ def build_model(config: dict[str, Any], *, interval: float, harmonics: int | Non
     return aqf.Drcm(harmonics=harmonics, drift=drift, **model_arguments(config, interval=interval))
 
 
-def candidate_models(config: dict[str, Any], *, interval: float) -> list[aqf.Drcm]:
-    """The models that ``"harmonics": "auto"`` compares."""
-    return [build_model(config, interval=interval, harmonics=K) for K in AUTO_HARMONICS] + [
+def candidate_models(config: dict[str, Any], *, interval: float, n_observed: int | None = None) -> list[aqf.Drcm]:
+    """The models that ``"harmonics": "auto"`` compares: those that ``n_observed`` measured samples
+    can identify (:func:`aqf.min_samples`; check_pair has made sure that the one-harmonic model is among them)."""
+    models = [build_model(config, interval=interval, harmonics=K) for K in AUTO_HARMONICS] + [
         build_model(config, interval=interval, harmonics=1, drift=True)
     ]
+    return [m for m in models if n_observed is None or aqf.min_samples(m) <= n_observed]
 
 
 def fit_options(config: dict[str, Any]) -> dict[str, Any]:
@@ -236,6 +239,11 @@ def normalize_config(cfg: ModelConfigCreate, *, prefix: str = "") -> dict[str, A
         d["u_star"] = DEFAULT_U_STAR
     if d["bounds"] is not None:
         d["bounds"] = {k: list(v) for k, v in d["bounds"].items()}
+    if d["timezone"] is not None:
+        try:
+            aqf.io.timeparse.zone_info(d["timezone"], field="timezone")
+        except aqf.AqfError as e:
+            raise map_aqf_error(e, d, prefix=prefix) from None
     check_with_aqf(d, interval=None, prefix=prefix)
     return d
 

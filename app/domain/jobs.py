@@ -34,14 +34,16 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     options = fit_options(config)
     choice = None
     if config.get("harmonics", 1) == "auto":
-        choice = aqf.compare(candidate_models(config, interval=interval), z[:n_id], method="mle")
+        window = z[:n_id]
+        candidates = candidate_models(config, interval=interval, n_observed=int(np.isfinite(window).sum()))
+        choice = aqf.compare(candidates, window, method="mle")
         model = choice.chosen.model
     else:
         model = build_model(config, interval=interval)
     if len(model.param_names) != len(options["theta0"]):  # the drifting mean: its own start and bounds
         options = {**options, "theta0": None, "bounds": None}
     fit = aqf.identify(model, z[:n_id], **options)
-    est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval)
+    est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval, tz=config.get("timezone"))
     document = result_document(fit=fit, estimate=est, model=model, model_arguments=arguments, fit_options=options,
                                config=config, times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
                                identification_samples=n_id, choice=choice)

@@ -85,6 +85,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
             "theta0": _pair(theta0, names, float),
             "bounds": config.get("bounds"),
             "identification_window": config.get("identification_window"),
+            "timezone": config.get("timezone"),
         },
         "daily_mean": {
             "value": _num(estimate.daily_mean_final),
