@@ -152,8 +152,8 @@ def day_table(result: dict[str, Any], subject: str | None = None) -> str:
     if not rows:
         return ""
 
-    def f(v, fmt):
-        return "-" if v is None else format(v, fmt)
+    def f(v, fmt):  # "-" for a missing number, in the column's width
+        return format(v, fmt) if v is not None else "-".rjust(int(fmt.lstrip("+").split(".")[0]))
 
     head = f"per-day answers{'' if subject is None else ' of ' + str(subject)} (Cel)"
     lines = [head, f"{'date':<10}  {'mean':>7}  {'std':>6}  {'change':>7}  {'std':>6}  {'amplitude':>9}  "
