@@ -89,6 +89,21 @@ def test_run_job_counts_the_days_in_the_config_timezone():
     assert [d["acrophase_clock"] for d in res["days"]] == [r.acrophase_clock for r in est.days]
 
 
+def test_the_uploads_zone_counts_the_days_and_the_config_overrides_it():
+    """A series uploaded with timezone=Europe/Berlin has that zone: its days follow the DST
+    change (2024-03-31 has 23 h); a config timezone counts them in its own zone instead."""
+    from app.domain.ingest import UploadOptions
+
+    start = datetime(2024, 3, 30, 0, 0, tzinfo=timezone(timedelta(hours=1)))
+    series = parse_series_json(series_json(simulated(seed=49, n=852), start=start), tolerance=0.1,
+                               options=UploadOptions(timezone="Europe/Berlin"))
+    berlin = run_job(series, parse_config_json({"method": "mle"}))["days"]
+    assert [d["n_samples"] for d in berlin] == [288, 276, 288]
+    utc = run_job(series, parse_config_json({"method": "mle", "timezone": "UTC"}))["days"]
+    assert [(d["date"], d["n_samples"]) for d in utc] == [("2024-03-29", 12), ("2024-03-30", 288),
+                                                          ("2024-03-31", 288), ("2024-04-01", 264)]
+
+
 @pytest.mark.parametrize("n", [10, 14, 144])
 def test_automatic_harmonics_on_a_short_recording_fits_what_it_can(n):
     """Fewer samples than a candidate needs leave that candidate out (K = 2 needs 12 and
