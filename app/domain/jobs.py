@@ -33,14 +33,16 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     arguments = model_arguments(config, interval=interval)
     choice = None
     if config.get("harmonics", 1) == "auto":
-        choice = aqf.compare(candidate_models(config, interval=interval), z[:n_id], method="mle")
+        window = z[:n_id]
+        candidates = candidate_models(config, interval=interval, n_observed=int(np.isfinite(window).sum()))
+        choice = aqf.compare(candidates, window, method="mle")
         model = choice.chosen.model
     else:
         model = build_model(config, interval=interval)
     # the defaults of the parameters the config does not name, on this series (the floor of R)
     options = fit_options(config, model.prior_for("aqf", z[:n_id]))
     fit = aqf.identify(model, z[:n_id], **options)
-    est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval)
+    est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval, tz=config.get("timezone"))
     document = result_document(fit=fit, estimate=est, model=model, model_arguments=arguments, fit_options=options,
                                config=config, times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
                                identification_samples=n_id, choice=choice)

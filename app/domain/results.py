@@ -117,6 +117,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
             "theta0": _pair(theta0, names, float),
             "bounds": config.get("bounds"),
             "identification_window": config.get("identification_window"),
+            "timezone": config.get("timezone"),
         },
         "daily_mean": {
             "value": _num(estimate.daily_mean_final),
@@ -183,8 +184,8 @@ def day_table(result: dict[str, Any], subject: str | None = None) -> str:
     if not rows:
         return ""
 
-    def f(v, fmt):
-        return "-" if v is None else format(v, fmt)
+    def f(v, fmt):  # "-" for a missing number, in the column's width
+        return format(v, fmt) if v is not None else "-".rjust(int(fmt.lstrip("+").split(".")[0]))
 
     head = f"per-day answers{'' if subject is None else ' of ' + str(subject)} (Cel)"
     lines = [head, f"{'date':<10}  {'mean':>7}  {'std':>6}  {'change':>7}  {'std':>6}  {'amplitude':>9}  "
