@@ -88,7 +88,8 @@ def prepare(
     return Problem(resolved, z2, structure)
 
 
-def _system(problem: Problem, theta) -> LqgSystem:
+def system_at(problem: Problem, theta) -> LqgSystem:
+    """S(theta) of the problem's model after the checks of theta (length, domain)."""
     p = len(problem.model.param_names)
     theta = check_theta(theta, p)
     problem.model.check_domain(theta)
@@ -108,7 +109,7 @@ def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[
     compiled :func:`aqf._kernels.ud_filter_fast`, or the numpy reference
     :func:`aqf.udfilter.ud_filter` under :func:`aqf.backend.use_reference`.
     """
-    system = _system(problem, theta)
+    system = system_at(problem, theta)
     ud_filter_pass = ud_filter if uses_reference() else _kernels.ud_filter_fast
     return system, ud_filter_pass(system, problem.z, sensitivities=sensitivities)
 

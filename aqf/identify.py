@@ -235,7 +235,7 @@ def _search_start(obj: Objective, opts: FitOptions) -> _Start:
     u0 = np.log(opts.theta0)
     if opts.search == "grid":
         cands = np.log(_candidates(obj.problem, opts.bounds))
-        values = [obj.value_only(u0)] + [obj.value_only(c) for c in cands]
+        values = obj.values_only(np.vstack([u0[None, :], cands]))  # the candidates as lanes of one call
         best = int(np.argmin(values))
         if best > 0 and np.isfinite(values[best]):
             return _Start(cands[best - 1], np.exp(cands[best - 1]), obj.n_value_evaluations)

@@ -20,6 +20,9 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from . import _lockstep
+from ._kernels import kernel_covers
+from .backend import uses_reference
 from .covariance import fisher_information
 from .functional import (
     CONDITION_WEIGHT,
@@ -31,7 +34,9 @@ from .functional import (
     loglikelihood_from_run,
     residuals_from_run,
     run_filter,
+    system_at,
 )
+from .observability import check_observable
 
 __all__ = ["Evaluation", "Objective"]
 
@@ -109,6 +114,43 @@ class Objective:
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return np.inf
         return float(v) if np.isfinite(v) else np.inf
+
+    def values_only(self, U: np.ndarray) -> np.ndarray:
+        """:meth:`value_only` at every row of U (k, p), in one compiled lockstep call.
+
+        The lanes of :func:`aqf._lockstep.lockstep_values`: each row's filter pass is the
+        one-by-one pass bit for bit and its value equals :meth:`value_only` to rounding
+        (:data:`aqf._lockstep.VALUE_RTOL`); inf where :meth:`value_only` gives inf (outside
+        the domain, a failed factorisation, for the AQF an unobservable theta, no window). Counts k value-only
+        passes. Under the numpy reference (:mod:`aqf.backend`), or for a series the kernel
+        does not cover, it is :meth:`value_only` row by row.
+        """
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        z = self.problem.z
+        if uses_reference() or not kernel_covers(z):
+            return np.array([self.value_only(u) for u in U])
+        self.n_evaluations += len(U)
+        self.n_value_evaluations += len(U)
+        values = np.full(len(U), np.inf)
+        systems, lanes = [], []
+        for i, u in enumerate(U):
+            try:
+                system = system_at(self.problem, np.exp(u))
+                if self.method == "aqf":  # the rule of residuals_from_run: W*'s rows independent
+                    check_observable(system.Phi, system.H, self.problem.structure)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                continue
+            systems.append(system)
+            lanes.append(i)
+        if systems:
+            kind = "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
+            v, _ = _lockstep.lockstep_values(
+                systems, np.broadcast_to(z, (len(systems),) + z.shape), self.problem.structure.rows,
+                objective=kind, burn_in=self.burn_in, weight=CONDITION_WEIGHT,
+            )  # fmt: skip
+            v[~np.isfinite(v)] = np.inf
+            values[lanes] = v
+        return values
 
     def evaluate(self, u: np.ndarray) -> Evaluation:
         """The full pass at u, memoised: repeated calls at the same u cost nothing."""

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from ._kernels import ud_filter_fast, window_residuals
+from ._lockstep import OBJECTIVES, lockstep_values
 from .observability import observability_structure
 from .smoother import linear_functional_variance, ud_rts_smoother
 
@@ -22,7 +23,8 @@ __all__ = ["warmup"]
 def warmup(all_sizes: bool = False) -> float:
     """Compile (first run on a machine) or load from the cache (later runs) the kernels.
 
-    Covers everything the 4dDRCM uses (filter, AQF windows, smoother, R estimated); ``all_sizes`` also the generic-size filter kernel
+    Covers everything the 4dDRCM uses (filter, AQF windows, smoother, R estimated, the
+    lockstep start search of :mod:`aqf._lockstep`); ``all_sizes`` also the generic-size filter kernels
     (other model families, ~10-20 s more on a cold cache). Returns the seconds it took.
     Workers call this when they start so that no request pays the latency (see
     docs/performance.md for cold-compile and cache-load times).
@@ -44,6 +46,9 @@ def warmup(all_sizes: bool = False) -> float:
     # the same with the measurement noise as a third parameter (its own constant-size kernel)
     noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
     ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)
+    # the start search of identify: the candidates as lanes of one call (every objective)
+    for kind in OBJECTIVES:
+        lockstep_values([S, S], np.stack([z, z]), structure.rows, objective=kind, burn_in=1)
     if all_sizes:
         from .lqg import LqgSystem
 
@@ -55,4 +60,5 @@ def warmup(all_sizes: bool = False) -> float:
         )
         for sens in (True, False):
             ud_filter_fast(S3, np.zeros((3, 2)), sensitivities=sens)
+        lockstep_values([S3], np.zeros((1, 3, 2)), observability_structure((1, 1)).rows, objective="aqf")
     return time.perf_counter() - t0
