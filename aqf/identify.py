@@ -14,7 +14,10 @@ objective is therefore evaluated (values only, about a third of a full pass each
 theta0 and at a small deterministic set of candidates that the model derives from the
 data (``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
 residuals and a 4 x 3 log-grid scaled by them); the local optimizer starts from the best
-of these. theta0 is always among the candidates, so the result is never worse (in the objective)
+of these. The value-only passes of theta0 and the candidates run as the lanes of one
+compiled call (:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`): each
+lane is the one-by-one pass bit for bit, its value the same to 1e-12, so the start is the
+one a loop over the candidates picks. theta0 is always among the candidates, so the result is never worse (in the objective)
 than a plain local search started at theta0 would be at its start. ``search=None``
 gives the plain local search from theta0 (the paper's Algorithm 3 verbatim).
 

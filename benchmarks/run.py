@@ -179,6 +179,25 @@ def harmonics_cost(sim, min_time, repeats) -> list[dict]:
     return out
 
 
+def start_search_cost(model, series, min_time, repeats) -> dict:
+    """The start search of identify (theta0 and the model's candidates, values only) on each
+    series: one lockstep call (Objective.values_only) against the same passes one by one
+    (Objective.value_only), timed alternately per subject; the medians over the subjects."""
+    from aqf.functional import prepare
+    from aqf.objective import Objective
+
+    lock, one = [], []
+    for z in series:
+        problem = prepare(model, z)
+        b = problem.model.default_bounds()
+        cands = np.clip(problem.model.search_candidates(problem.z), b[:, 0], b[:, 1])
+        U = np.log(np.vstack([np.asarray(THETA0)[None, :], cands]))
+        obj = Objective(problem, "aqf", 0)
+        lock.append(best_time(lambda: obj.values_only(U), min_time=min_time / 4, repeats=repeats))
+        one.append(best_time(lambda: [obj.value_only(u) for u in U], min_time=min_time / 4, repeats=repeats))
+    return dict(lockstep_s=float(np.median(lock)), one_by_one_s=float(np.median(one)), lanes=len(U), subjects=len(series))
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if "--executor" in argv:  # the service end to end: benchmarks/service.py
@@ -187,7 +206,7 @@ def main(argv=None) -> int:
         return service_main(argv)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, 200 subject-days, no latency probes")
-    ap.add_argument("--subjects", type=int, default=None, help="subject-days for identify_many (default 1000)")
+    ap.add_argument("--subjects", type=int, default=None, help="subject-days for identify_many (default 2000)")
     ap.add_argument("--n-jobs", type=int, default=None, help="workers for identify_many (default os.cpu_count())")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     ap.add_argument(
@@ -207,7 +226,7 @@ def main(argv=None) -> int:
     quick = args.quick
     min_time = 0.05 if quick else 0.3
     repeats = 3 if quick else 7
-    n_subjects = args.subjects or (200 if quick else 1000)
+    n_subjects = args.subjects or (200 if quick else 2000)
 
     aqf.warmup()
     sim = aqf.Drcm4(u_star=36.0)
@@ -294,6 +313,8 @@ def main(argv=None) -> int:
     serial = [aqf.identify(model, s, THETA0) for s in series[: max(20, n_subjects // 10)]]
     t_serial = (time.perf_counter() - t0) / len(serial)
     throughput = n_subjects / t_many
+    search = start_search_cost(model, series[:20], min_time, repeats)
+    numbers["start_search"] = search
     numbers["identify_many_per_s"] = throughput
     numbers["serial_fit_s"] = t_serial
     numbers["median_rel_err"] = float(np.median([np.linalg.norm(f.theta - THETA_TRUE) / np.linalg.norm(THETA_TRUE) for f in fits]))
@@ -340,7 +361,7 @@ def main(argv=None) -> int:
         numbers[label] = dict(ours=ours, peer=theirs, ratio=ratio, target=target)
     print(
         f"| {'4. identify_many, ' + str(n_subjects) + ' subject-days, n_jobs = ' + str(n_jobs):<{w}} | "
-        f"{throughput:>6.0f} /s | {1 / t_serial:>6.0f} /s | {throughput * t_serial:>7.2f} | {'>= 200/s':>7} | "
+        f"{throughput:>6.0f} /s | {1 / t_serial:>6.0f} /s | {throughput * t_serial:>7.2f} | {'>= 600/s':>7} | "
         f"peer = one-by-one in one process; ratio = parallel speed-up; wall {t_many:.2f} s incl. pool start; "
         f"mean {numbers['mean_evaluations']:.1f} passes/fit"
     )
@@ -349,8 +370,18 @@ def main(argv=None) -> int:
         numbers["identify_many_cpu_capacity_per_s"] = cap
         print(
             f"| {'4b. identify_many capacity: n_jobs / worker CPU per fit':<{w}} | {cap:>6.0f} /s | {'':>10} | {'':>7} | "
-            f"{'>= 200/s':>7} | worker CPU {cpu_many / n_subjects * 1e3:.2f} ms/fit; equals 4. when the cores are idle"
+            f"{'>= 600/s':>7} | worker CPU {cpu_many / n_subjects * 1e3:.2f} ms/fit; equals 4. when the cores are idle"
         )
+        print(
+            f"| {'4c. identify_many per core: 1 / worker CPU per fit':<{w}} | {cap / n_jobs:>6.0f} /s | {'':>10} | {'':>7} | "
+            f"{'>= 300/s':>7} | what one core fits per second"
+        )
+    print(
+        f"| {'4d. start search: lockstep lanes vs one by one':<{w}} | {fmt_t(search['lockstep_s']):>10} | "
+        f"{fmt_t(search['one_by_one_s']):>10} | {search['lockstep_s'] / search['one_by_one_s']:>7.3f} | {'':>7} | "
+        f"theta0 + {search['lanes'] - 1} candidates of one subject-day in one aqf._lockstep call vs "
+        f"Objective.value_only each; medians over {search['subjects']} subjects, interleaved"
+    )
     print()
     print("| N (samples) | days | AQF fit from theta0 | passes | AQF value+gradient | per sample | peak memory of the fit (tracemalloc) |")
     print("|---|---|---|---|---|---|---|")
