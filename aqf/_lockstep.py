@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from . import _kernels  # noqa: F401 - sets up the numba cache directory first
+from . import _kernels  # imported before numba: it sets up the numba cache directory
 from ._kernels import _filter_core
 from numba import njit
 
