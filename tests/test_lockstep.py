@@ -154,7 +154,7 @@ def test_values_only_equals_value_only(seed, N, gap_start, gap_len, method, nois
 
 
 def test_failed_lanes_are_inf_like_value_only():
-    """Outside the domain, W* singular (lambda tau so small that cond(W*) is beyond 1e13)
+    """Outside the domain, unobservable (lambda tau so small that d = exp(-lambda tau) is 1: x3 and x4 alike)
     and a non-positive R give inf in the lockstep call as one by one; the others are finite."""
     z = _series(1, 288, [(50, 60)])
     pb = prepare(aqf.Drcm4(R="estimate"), z)
