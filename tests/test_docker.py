@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
-import subprocess
 import time
 import uuid
 from collections.abc import Iterator
@@ -18,7 +16,8 @@ from dataclasses import dataclass
 
 import httpx
 import pytest
-from app_helpers import REPO, csv_text, free_port, simulated, skip_unless_ci, wait_job
+from app_helpers import REPO, csv_text, free_port, simulated, wait_job
+from docker_helpers import COMMAND_TIMEOUT, base_image, docker, require_engine_and_base, wait_healthy
 
 pytestmark = pytest.mark.docker
 
@@ -28,38 +27,6 @@ LABEL = "org.aqf-thermometry.test=docker"
 BUILD_TIMEOUT = 900
 HEALTHY_TIMEOUT = 120  # the HEALTHCHECK probes every 10 s; the start period is 60 s
 JOB_TIMEOUT = 120
-COMMAND_TIMEOUT = 60
-
-
-def docker(*args: str, timeout: float = COMMAND_TIMEOUT, check: bool = True) -> subprocess.CompletedProcess:
-    r = subprocess.run(["docker", *args], capture_output=True, text=True, timeout=timeout)
-    if check and r.returncode != 0:
-        raise AssertionError(f"docker {' '.join(args[:3])} ... exited {r.returncode}:\n{r.stderr[-3000:]}")
-    return r
-
-
-def base_image() -> str:
-    """The image the Dockerfile's stages start from (its first FROM)."""
-    text = (REPO / "Dockerfile").read_text()
-    m = re.search(r"^FROM\s+(\S+)", text, flags=re.MULTILINE)
-    assert m, "Dockerfile has no FROM line"
-    return m.group(1)
-
-
-def require_engine_and_base() -> str:
-    if shutil.which("docker") is None:
-        skip_unless_ci("no docker client on PATH")
-    try:
-        info = docker("info", "--format", "{{.ServerVersion}}", timeout=20, check=False)
-    except subprocess.TimeoutExpired:
-        skip_unless_ci("the Docker engine does not answer (docker info timed out)")
-    if info.returncode != 0:
-        skip_unless_ci(f"no Docker engine: {info.stderr.strip()[:300]}")
-    base = base_image()
-    if docker("image", "inspect", base, check=False).returncode != 0:
-        skip_unless_ci(f"base image {base} is not present and no registry is reachable; "
-                       f"build the stand-in with: bash tests/docker/build_base.sh {base}")
-    return base
 
 
 @pytest.fixture(scope="module")
@@ -85,26 +52,8 @@ class Container:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def inspect(self, template: str) -> str:
-        return docker("inspect", "--format", template, self.name).stdout.strip()
-
-    def logs(self) -> str:
-        r = docker("logs", "--tail", "60", self.name, check=False)
-        return (r.stdout + r.stderr)[-4000:]
-
     def wait_healthy(self, timeout: float = HEALTHY_TIMEOUT) -> float:
-        """Seconds until the HEALTHCHECK reports healthy; fails on exit, unhealthy or timeout."""
-        t0 = time.monotonic()
-        while True:
-            state = json.loads(self.inspect("{{json .State}}"))
-            health = (state.get("Health") or {}).get("Status")
-            if health == "healthy":
-                return time.monotonic() - t0
-            if not state["Running"] or health == "unhealthy":
-                raise AssertionError(f"container {health or state['Status']}:\n{self.logs()}")
-            if time.monotonic() - t0 > timeout:
-                raise AssertionError(f"not healthy after {timeout} s (status {health}):\n{self.logs()}")
-            time.sleep(0.5)
+        return wait_healthy(self.name, timeout)
 
 
 @pytest.fixture(scope="module")
