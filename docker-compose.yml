@@ -1,11 +1,11 @@
 # The scale-out topology: 2 API replicas and scalable Celery workers on one PostgreSQL
 # database and one Redis broker (README, "Scaling out").
 #
-#   docker compose build
-#   docker compose run --rm api aqf keys create --name pipeline   # once: the replicas bind 0.0.0.0,
-#                                             # which needs an API key in the store (prints it once)
-#   docker compose up -d                      # api x2 (ports 8000-8001), worker x1, redis, postgres
+#   docker compose run --rm api aqf keys create --name pipeline   # once: builds the image, starts
+#                                   # postgres and redis, prints the API key the replicas need (they bind 0.0.0.0)
+#   docker compose up -d            # api x2 (127.0.0.1:8000-8001), worker x1, redis, postgres
 #   docker compose up -d --scale worker=4     # more workers (each runs AQF_WORKERS processes)
+#   docker compose up -d --build    # after an upgrade of the code: rebuild, then replace the containers
 #
 # Put a load balancer (or the client's own round robin) in front of the two API ports.
 # Passwords here are placeholders: set POSTGRES_PASSWORD / AQF_DATABASE_URL for a real deployment.
@@ -32,7 +32,8 @@ x-aqf: &aqf
 
 services:
   postgres:
-    image: postgres:16
+    # The major version the store is tested on (tests/test_compose.py, and the suite's own server).
+    image: postgres:15
     restart: unless-stopped
     environment:
       POSTGRES_USER: aqf
@@ -63,8 +64,10 @@ services:
     command: ["aqf", "serve", "--host", "0.0.0.0", "--port", "8000"]
     deploy:
       replicas: 2
+    # One host port per replica, on loopback (a load balancer on this host fronts them);
+    # AQF_API_PORTS picks another range of two.
     ports:
-      - "127.0.0.1:8000-8001:8000"
+      - "127.0.0.1:${AQF_API_PORTS:-8000-8001}:8000"
     healthcheck:
       test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=4).status == 200 else 1)"]
       interval: 10s
@@ -81,10 +84,12 @@ services:
     # Warm shutdown: a worker finishes the chunk it runs; what it cannot finish in time
     # goes back to the queue when its leases expire.
     stop_grace_period: 60s
+    # The probe is a Python process that imports the service and waits 3 s for the worker's answer
+    # through the broker: 8-13 s on a busy 2-core host (measured), hence the 30 s timeout.
     healthcheck:
       test: ["CMD", "aqf", "worker", "--ping"]
-      interval: 15s
-      timeout: 10s
+      interval: 30s
+      timeout: 30s
       start_period: 60s
       retries: 3
 

@@ -73,8 +73,16 @@ def wait_healthy(name: str, timeout: float) -> float:
         if health == "healthy":
             return time.monotonic() - t0
         if not state["Running"] or health == "unhealthy":
-            raise AssertionError(f"container {name} {health or state['Status']}:\n{container_logs(name)}")
+            raise AssertionError(f"container {name} {health or state['Status']}:\n{_health_log(state)}\n"
+                                 f"{container_logs(name)}")
         if time.monotonic() - t0 > timeout:
             raise AssertionError(f"container {name} not healthy after {timeout} s (status {health}):\n"
-                                 f"{container_logs(name)}")
+                                 f"{_health_log(state)}\n{container_logs(name)}")
         time.sleep(0.5)
+
+
+def _health_log(state: dict) -> str:
+    """The last health probes: when each ran, its exit code and what it printed."""
+    probes = (state.get("Health") or {}).get("Log") or []
+    return "\n".join(f"probe {p['Start'][11:23]}..{p['End'][11:23]} exit {p['ExitCode']}: {p['Output'].strip()[:300]}"
+                     for p in probes[-5:])
