@@ -2,10 +2,12 @@
 
     python -m benchmarks.run            # full table (about 1-2 minutes, plus latency probes)
     python -m benchmarks.run --quick    # fewer repetitions, 200 subject-days, no latency probes
+    python -m benchmarks.run --check    # only the target lines; exit status 1 when one is missed
 
 Prints one table (docs/performance.md quotes it). Every timing is the best of several
 repetitions of a loop (wall clock, time.perf_counter), so a busy machine inflates both
-sides of a ratio less than a single measurement would. Not a test: nothing is asserted.
+sides of a ratio less than a single measurement would. Not a test; ``--check`` runs the
+named ratio targets (:data:`CHECK_SUITES`, benchmarks/check.py) and fails when one is missed.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ import numpy as np
 
 import aqf
 from aqf import backend
+
+from . import speed
+from .check import Settings, best_time, fmt_t, report
+
+#: The suites of target lines that --check runs (benchmarks/check.py): each measures its
+#: ratios side by side in this process and returns them as Target lines.
+CHECK_SUITES = (speed.targets,)
 
 THETA_TRUE = np.array([0.01, 0.3])
 THETA0 = (1e-4, 1e-4)
@@ -87,31 +96,6 @@ def statsmodels_peer(problem):
 # ---------------------------------------------------------------------------------------
 # timing helpers
 # ---------------------------------------------------------------------------------------
-def best_time(fn, *, min_time=0.2, repeats=5) -> float:
-    """Best over ``repeats`` of the mean time per call of a loop lasting >= min_time."""
-    fn()
-    t0 = time.perf_counter()
-    fn()
-    one = max(time.perf_counter() - t0, 1e-7)
-    loops = max(1, int(min_time / one))
-    best = float("inf")
-    for _ in range(repeats):
-        gc.collect()
-        t0 = time.perf_counter()
-        for _ in range(loops):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / loops)
-    return best
-
-
-def fmt_t(sec: float) -> str:
-    if sec < 1e-3:
-        return f"{sec * 1e6:.0f} us"
-    if sec < 1.0:
-        return f"{sec * 1e3:.2f} ms"
-    return f"{sec:.2f} s"
-
-
 def machine() -> dict:
     info = {"python": platform.python_version(), "platform": platform.platform()}
     try:
@@ -185,6 +169,10 @@ def main(argv=None) -> int:
     ap.add_argument("--n-jobs", type=int, default=None, help="workers for identify_many (default os.cpu_count())")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     ap.add_argument(
+        "--check", action="store_true",
+        help="measure only the target lines (CHECK_SUITES); exit status 1 naming each missed target",
+    )
+    ap.add_argument(
         "--blas-threads", type=int, default=1,
         help="BLAS threads for both sides (threadpoolctl; default 1: 2-thread OpenBLAS dot products on a "
         "shared 2-core machine are slower than one); 0 leaves the library default",
@@ -202,8 +190,11 @@ def main(argv=None) -> int:
     min_time = 0.05 if quick else 0.3
     repeats = 3 if quick else 7
     n_subjects = args.subjects or (200 if quick else 1000)
+    settings = Settings(quick, min_time, repeats, n_subjects, args.n_jobs or os.cpu_count() or 1)
 
     aqf.warmup()
+    if args.check:
+        return run_checks(settings)
     sim = aqf.Drcm4(u_star=36.0)
     model = aqf.Drcm4(u_star=36.0)  # prior "paper": x0bar = x0, Pi0 = diag(.5, .5, sigma^2, 1)
     z = aqf.simulate(sim, THETA_TRUE, 288, seed=SEED)
@@ -361,6 +352,10 @@ def main(argv=None) -> int:
         print("first call in a fresh process (`import aqf; aqf.warmup()`, NUMBA_CACHE_DIR = a new temp dir):")
         for label, (imp, wu) in latency.items():
             print(f"  {label}: import {imp:.2f} s, warmup {wu:.2f} s")
+    print()
+    targets = [t for suite in CHECK_SUITES for t in suite(settings)]
+    report(targets)
+    numbers["targets"] = [t._asdict() for t in targets]
     try:
         print(f"load average (end): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     except OSError:
@@ -368,6 +363,21 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(numbers, fh, indent=1, default=float)
+    return 0
+
+
+def run_checks(settings: Settings) -> int:
+    """The target lines of every suite; 1 (and the names) when any is missed."""
+    try:
+        print(f"load average (start): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    except OSError:
+        pass
+    targets = [t for suite in CHECK_SUITES for t in suite(settings)]
+    missed = report(targets)
+    if missed:
+        print(f"MISSED {len(missed)} of {len(targets)} targets: " + "; ".join(t.name for t in missed))
+        return 1
+    print(f"all {len(targets)} targets met")
     return 0
 
 
