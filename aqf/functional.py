@@ -24,6 +24,7 @@ from . import _kernels
 from .backend import uses_reference
 from .errors import SeriesTooShortError
 from .lqg import LqgSystem, ParametrisedModel, Purpose, check_series, check_theta
+from .memo import LruCache
 from .observability import (
     ObservabilityStructure,
     check_nonsingular,
@@ -88,17 +89,94 @@ def prepare(
     return Problem(resolved, z2, structure)
 
 
+# ---------------------------------------------------------------------------------------
+# What the public calls remember between calls. A caller's own optimizer passes the same
+# model and series at every step and often the same theta twice (value, then gradient);
+# resolving the prior on z (a cosinor fit for "auto"), validating z, building S(theta)
+# and W* cost as much as a fifth of a filter pass for one day. Models are immutable
+# values (aqf.lqg.ParametrisedModel), so an entry is found by the identity of the model
+# it holds (holding it keeps the identity from being reused) and then checked against
+# the purpose, the shape and bytes of z, or the bytes of theta. Anything that differs, a
+# z mutated in place included, is a miss: nothing stale is served.
+# ---------------------------------------------------------------------------------------
+#: Series longer than this (bytes) are prepared on every call rather than remembered.
+_MAX_CACHED_SERIES_BYTES = 1 << 22
+#: Series remembered per (model, purpose, shape).
+_SERIES_PER_MODEL = 4
+
+_PROBLEMS = LruCache(8)
+_SYSTEMS = LruCache(8)
+
+
+class _Prepared(NamedTuple):
+    """The problems prepared for one model, purpose and shape of z, newest first."""
+
+    model: ParametrisedModel
+    series: tuple[tuple[bytes, Problem], ...]
+
+
+class _SystemAt(NamedTuple):
+    """S(theta) of one resolved model and, once asked for, W* of a structure."""
+
+    model: ParametrisedModel
+    theta: bytes
+    system: LqgSystem
+    structure: ObservabilityStructure | None = None
+    W: np.ndarray | None = None
+
+
+def clear_caches() -> None:
+    """Forget every remembered problem and system."""
+    _PROBLEMS.clear()
+    _SYSTEMS.clear()
+
+
 def _system(problem: Problem, theta) -> LqgSystem:
-    p = len(problem.model.param_names)
-    theta = check_theta(theta, p)
-    problem.model.check_domain(theta)
-    return problem.model.system(theta)
+    model = problem.model
+    theta = check_theta(theta, len(model.param_names))
+    key = theta.tobytes()
+    hit = _SYSTEMS.get(id(model))
+    if hit is not None and hit.model is model and hit.theta == key:
+        return hit.system
+    model.check_domain(theta)
+    system = model.system(theta)
+    _SYSTEMS.put(id(model), _SystemAt(model, key, system))
+    return system
+
+
+def _observability(problem: Problem, system: LqgSystem) -> np.ndarray:
+    """W* of ``system`` (eq. 7), checked nonsingular; remembered with the system it belongs to."""
+    structure = problem.structure
+    hit = _SYSTEMS.get(id(problem.model))
+    if hit is not None and hit.system is system and hit.structure == structure:
+        return hit.W
+    W = observability_matrix(system.Phi, system.H, structure)
+    check_nonsingular(W)
+    if hit is not None and hit.system is system:
+        _SYSTEMS.put(id(problem.model), hit._replace(structure=structure, W=W))
+    return W
 
 
 def _as_problem(model_or_problem, z, purpose: Purpose = "aqf") -> Problem:
     if isinstance(model_or_problem, Problem):
         return model_or_problem
-    return prepare(model_or_problem, z, purpose=purpose)
+    model = model_or_problem
+    try:
+        arr = np.asarray(z, dtype=float)
+    except (TypeError, ValueError):  # prepare names the field
+        return prepare(model, z, purpose=purpose)
+    key = (id(model), purpose, arr.shape)
+    data = arr.tobytes()
+    hit = _PROBLEMS.get(key)
+    if hit is not None and hit.model is model:
+        for seen, problem in hit.series:
+            if seen == data:
+                return problem
+    problem = prepare(model, arr, purpose=purpose)
+    if arr.nbytes <= _MAX_CACHED_SERIES_BYTES:
+        older = hit.series[: _SERIES_PER_MODEL - 1] if hit is not None and hit.model is model else ()
+        _PROBLEMS.put(key, _Prepared(model, ((data, problem),) + older))
+    return problem
 
 
 def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[LqgSystem, UDFilterRun]:
@@ -125,21 +203,49 @@ class AqfResiduals(NamedTuple):
     def mask(self) -> np.ndarray:
         return np.isfinite(self.eps)
 
+    @property
+    def complete(self) -> bool:
+        """Every component present (no missing sample, no burn-in), so the masks select all.
+
+        n_windows is the count of present components divided by n, exact in float.
+        """
+        return self.n_windows * self.eps.shape[1] == self.eps.size
+
+    def _present(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The present components of eps, (K,), and of each deps_i, (K,) contiguous.
+
+        Without missing components these are views of eps and deps in the (C) order of the
+        masked copies, so every dot product below is the same sum either way.
+        """
+        deps = () if self.deps is None else self.deps
+        if self.complete:
+            return self.eps.reshape(-1), [d.reshape(-1) for d in deps]
+        mask = self.mask
+        return self.eps[mask], [d[mask] for d in deps]
+
     def value(self) -> float:
         """J = 1/(2 N') sum eps^T eps (eq. 17)."""
-        e = self.eps[self.mask]
+        e, _ = self._present()
         return float(e @ e) / (2.0 * self.n_windows)
 
     def gradient(self) -> np.ndarray:
         """dJ/dtheta_i = 1/N' sum eps^T deps_i (eq. 20)."""
-        mask = self.mask
-        e = self.eps[mask]
-        return np.array([float(e @ self.deps[i][mask]) for i in range(self.deps.shape[0])]) / self.n_windows
+        return self.value_and_gradient()[1]
+
+    def value_and_gradient(self) -> tuple[float, np.ndarray]:
+        """:meth:`value` and :meth:`gradient` from one selection of the present components."""
+        e, de = self._present()
+        value = float(e @ e) / (2.0 * self.n_windows)
+        return value, np.array([float(e @ d) for d in de]) / self.n_windows
 
     def least_squares(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Residual vector f and Jacobian (len(f), p) with 0.5 |f|^2 = J."""
-        mask = self.mask
         scale = 1.0 / np.sqrt(self.n_windows)
+        if self.complete:
+            f = self.eps.reshape(-1) * scale
+            jac = None if self.deps is None else np.ascontiguousarray(self.deps.reshape(self.deps.shape[0], -1).T) * scale
+            return f, jac
+        mask = self.mask
         f = self.eps[mask] * scale
         jac = None if self.deps is None else self.deps[:, mask].T * scale
         return f, jac
@@ -233,8 +339,7 @@ def residuals_from_run(problem: Problem, system: LqgSystem, run: UDFilterRun, *,
     """
     structure = problem.structure
     z = problem.z
-    W = observability_matrix(system.Phi, system.H, structure)
-    check_nonsingular(W)
+    W = _observability(problem, system)
     window_residuals = window_residuals_reference if uses_reference() else _kernels.window_residuals
     eps, deps, present = window_residuals(z, structure, run.g, run.dg, W, burn_in, system=system)
     if present == 0:
@@ -254,8 +359,7 @@ def aqf_value(model, theta, z=None, *, burn_in: int = 0) -> float:
 
 def aqf_value_and_gradient(model, theta, z=None, *, burn_in: int = 0) -> tuple[float, np.ndarray]:
     """J(theta) (eq. 17) and its gradient (eq. 20-21) from the adaptive UD filter."""
-    res = aqf_residuals(model, theta, z, jacobian=True, burn_in=burn_in)
-    return res.value(), res.gradient()
+    return aqf_residuals(model, theta, z, jacobian=True, burn_in=burn_in).value_and_gradient()
 
 
 class LogLikelihood(NamedTuple):
@@ -275,16 +379,23 @@ def loglikelihood_from_run(run: UDFilterRun) -> LogLikelihood:
     d(log L) = -1/2 sum [dD_B / D_B + 2 D_B b db + b^2 dD_B].
     """
     mask = np.isfinite(run.b)
-    b, D_B = run.b[mask], run.d_B[mask]
+    n_obs = int(mask.sum())
+    if n_obs == mask.size:  # nothing missing: views in the order of the masked copies
+        def present(a: np.ndarray) -> np.ndarray:
+            return a.reshape(-1)
+    else:
+        def present(a: np.ndarray) -> np.ndarray:
+            return a[mask]
+    b, D_B = present(run.b), present(run.d_B)
     value = -0.5 * float(np.sum(_LOG_2PI + np.log(D_B) + D_B * b * b))
     grad = None
     if run.db is not None:
         p = run.db.shape[0]
         grad = np.empty(p)
         for i in range(p):
-            db, dD_B = run.db[i][mask], run.dd_B[i][mask]
+            db, dD_B = present(run.db[i]), present(run.dd_B[i])
             grad[i] = -0.5 * float(np.sum(dD_B / D_B + 2.0 * D_B * b * db + b * b * dD_B))
-    return LogLikelihood(value, grad, int(mask.sum()))
+    return LogLikelihood(value, grad, n_obs)
 
 
 def loglikelihood(model, theta, z=None, *, gradient: bool = True) -> LogLikelihood:

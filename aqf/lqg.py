@@ -191,7 +191,7 @@ def check_theta(theta: Sequence[float] | np.ndarray, p: int, field: str = "theta
         raise InputError(f"{field} must be {p} numbers: {exc}", field=field) from None
     if arr.shape != (p,):
         raise InputError(f"{field} must have shape ({p},), got {arr.shape}", field=field)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ParameterDomainError(f"{field} must be finite, got {arr.tolist()}", field=field)
     return arr
 

@@ -32,17 +32,17 @@ def side_by_side(fns, *, min_time: float, repeats: int) -> list[float]:
     loops = []
     for fn in fns:
         fn()
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn()
-        loops.append(max(1, int(min_time / max(time.perf_counter() - t0, 1e-7))))
+        loops.append(max(1, int(min_time / max(time.thread_time() - t0, 1e-7))))
     best = [float("inf")] * len(fns)
     for _ in range(repeats):
         for k, fn in enumerate(fns):
             gc.collect()
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             for _ in range(loops[k]):
                 fn()
-            best[k] = min(best[k], (time.perf_counter() - t0) / loops[k])
+            best[k] = min(best[k], (time.thread_time() - t0) / loops[k])
     return best
 
 

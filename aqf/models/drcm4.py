@@ -277,37 +277,39 @@ class Drcm4:
             raise InputError(
                 f'prior "{self.prior}" depends on the data: call prior_for(purpose, z) first', field="prior"
             )
-        p = len(self.param_names)
-        lam, sig = theta[0], theta[1]
-        R = theta[2] if self.estimates_noise else self.R
+        estimates_noise = isinstance(self.R, str)
+        p = 3 if estimates_noise else 2
+        lam, sig = float(theta[0]), float(theta[1])
+        R = float(theta[2]) if estimates_noise else float(self.R)
         if not (lam > 0 and sig > 0 and R > 0):
             self.check_domain(theta)
-        c, s = math.cos(self.omega * self.tau), math.sin(self.omega * self.tau)
-        d = math.exp(-lam * self.tau)
-        root = math.sqrt(-math.expm1(-2.0 * lam * self.tau))  # sqrt(1 - d^2), accurate for small lambda
-        Phi = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, d, 0], [0, 0, 0, 1.0]])
-        Gamma = np.array([[0.0], [0.0], [sig * root], [0.0]])
-        H = np.ones((1, 4))
+        tau = self.tau
+        d = math.exp(-lam * tau)
+        root = math.sqrt(-math.expm1(-2.0 * lam * tau))  # sqrt(1 - d^2), accurate for small lambda
+        Phi = self._rotation()
+        Phi[2, 2] = d
+        Gamma = np.zeros((4, 1))
+        Gamma[2, 0] = sig * root
         dPhi = np.zeros((p, 4, 4))
-        dPhi[0, 2, 2] = -self.tau * d
+        dPhi[0, 2, 2] = -tau * d
         dGamma = np.zeros((p, 4, 1))
-        dGamma[0, 2, 0] = sig * self.tau * d * d / root
+        dGamma[0, 2, 0] = sig * tau * d * d / root
         dGamma[1, 2, 0] = root
-        Pi0 = np.array(self.Pi0, dtype=float)
+        Pi0 = self.Pi0.copy()
         dPi0 = np.zeros((p, 4, 4))
         if self.stationary_deviation:
             Pi0[2, 2] = sig * sig
             dPi0[1, 2, 2] = 2.0 * sig
         dR = np.zeros((p, 1, 1))
-        if self.estimates_noise:
+        if estimates_noise:
             dR[2, 0, 0] = 1.0
         return LqgSystem(
             Phi=Phi,
             Gamma=Gamma,
-            H=H,
+            H=np.ones((1, 4)),
             Q=np.array([[float(self.Q)]]),
-            R=np.array([[float(R)]]),
-            x0bar=np.array(self.x0bar, dtype=float),
+            R=np.array([[R]]),
+            x0bar=self.x0bar.copy(),
             Pi0=Pi0,
             dPhi=dPhi,
             dGamma=dGamma,
@@ -317,6 +319,17 @@ class Drcm4:
             dx0bar=np.zeros((p, 4)),
             dPi0=dPi0,
         )
+
+    def _rotation(self) -> np.ndarray:
+        """Phi with the rotation by omega tau and 1 on the rest of the diagonal (d goes in [2, 2]),
+        built once per model (``system`` copies it)."""
+        template = self.__dict__.get("_rotation_template")
+        if template is None:
+            c, s = math.cos(self.omega * self.tau), math.sin(self.omega * self.tau)
+            template = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+            template.setflags(write=False)
+            object.__setattr__(self, "_rotation_template", template)
+        return template.copy()
 
     def search_candidates(self, z: np.ndarray) -> np.ndarray:
         """Starting candidates for :func:`aqf.identify`'s search, from the data alone.
