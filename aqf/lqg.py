@@ -114,6 +114,11 @@ class ParametrisedModel(Protocol):
     :mod:`aqf.batch`, :mod:`aqf.simulate`) uses these members and nothing else. theta may
     hold any parameters of the system, including the measurement noise R (``system``
     then fills ``dR``); its length p is ``len(param_names)``.
+
+    A model is an immutable value (a frozen dataclass, as the 4dDRCM is): ``system``
+    gives the same matrices for the same theta every time, and :mod:`aqf.functional`
+    remembers what it derived from a model object (its prepared problem, S(theta), W*)
+    for the next call with the same object.
     """
 
     param_names: tuple[str, ...]

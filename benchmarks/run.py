@@ -31,17 +31,12 @@ from aqf import backend
 
 from . import speed
 from .check import Settings, best_time, fmt_t, report
+from .speed import SEED, SM_BOUNDS, THETA0, THETA_TRUE
 
 #: The suites of target lines that --check runs (benchmarks/check.py): each measures its
 #: ratios side by side in this process and returns them as Target lines.
 CHECK_SUITES = (speed.targets,)
 
-THETA_TRUE = np.array([0.01, 0.3])
-THETA0 = (1e-4, 1e-4)
-SEED = 20260101
-#: statsmodels' default L-BFGS is unbounded and walks into lambda < 0 (NaN likelihood)
-#: even from the truth; the same bounds as aqf's default_bounds() keep it in the domain.
-SM_BOUNDS = [(1e-6, 1.0), (1e-6, 10.0)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -217,7 +212,7 @@ def main(argv=None) -> int:
     # 1. AQF value + gradient vs statsmodels loglike (value only)
     t_aqf = best_time(lambda: aqf.aqf_value_and_gradient(problem, theta), min_time=min_time, repeats=repeats)
     t_sm_ll = best_time(lambda: mod.loglike(theta), min_time=min_time, repeats=repeats)
-    rows.append(("1. AQF value+gradient vs sm loglike (value only)", t_aqf, t_sm_ll, 1.5, "N = 288"))
+    rows.append(("1. AQF value+gradient vs sm loglike (value only)", t_aqf, t_sm_ll, None, "N = 288, a prepared problem; targets: below"))
 
     # 2. MLE value + gradient vs statsmodels loglike + score
     t_mle = best_time(lambda: aqf.loglikelihood(problem, theta), min_time=min_time, repeats=repeats)
@@ -233,7 +228,7 @@ def main(argv=None) -> int:
     mle_fit = aqf.identify(model, z, THETA0, method="mle")
     t_mle_fit = best_time(lambda: aqf.identify(model, z, THETA0, method="mle"), min_time=min_time, repeats=repeats)
     rows.append((
-        "3. AQF fit from theta0 vs sm fit() from the truth", t_fit, t_sm_fit, 1 / 3,
+        "3. AQF fit from theta0 vs sm fit() from the truth", t_fit, t_sm_fit, None,
         f"ours {fit.n_evaluations} passes; sm {res_sm.mle_retvals.get('fcalls', '?')} loglike calls",
     ))
     rows.append((
@@ -320,7 +315,7 @@ def main(argv=None) -> int:
     print(f"|{'-' * (w + 2)}|{'-' * 12}|{'-' * 12}|{'-' * 9}|{'-' * 9}|------")
     for label, ours, theirs, target, note in rows:
         ratio = ours / theirs
-        tgt = "" if target is None else (f"<= {target:.2f}" if target != 1 / 3 else "<= 1/3")
+        tgt = "" if target is None else f"<= {target:.2f}"
         print(f"| {label:<{w}} | {fmt_t(ours):>10} | {fmt_t(theirs):>10} | {ratio:>7.3f} | {tgt:>7} | {note}")
         numbers[label] = dict(ours=ours, peer=theirs, ratio=ratio, target=target)
     print(

@@ -3,7 +3,10 @@
     python -m benchmarks.run --check
 
 Each ratio is measured side by side (:func:`side_by_side`: the repetitions of both sides
-interleave, the best of each is kept), so a load that comes and goes inflates both.
+interleave, the best of each is kept), so a load that comes and goes inflates both, and
+in CPU seconds of the calling thread (``time.thread_time``), which other processes on a
+shared machine inflate less than the wall clock (every side runs in this one thread:
+BLAS is limited to one thread by the benchmark).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ SM_BOUNDS = [(1e-6, 1.0), (1e-6, 10.0)]
 
 
 def side_by_side(fns, *, min_time: float, repeats: int) -> list[float]:
-    """Best mean time per call of each of ``fns``, their timing loops interleaved."""
+    """Best mean CPU time per call of each of ``fns``, their timing loops interleaved."""
     loops = []
     for fn in fns:
         fn()
