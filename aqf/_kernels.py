@@ -79,7 +79,7 @@ from numba import njit  # noqa: E402
 
 from .udfilter import UDFilterRun, ud_filter
 
-__all__ = ["ud_filter_fast", "window_residuals", "kernel_covers"]
+__all__ = ["ud_filter_fast", "kernel_inputs", "window_residuals", "observability_derivative", "kernel_covers"]
 
 # Kernel status codes (anything but OK re-runs the reference, which raises the right error).
 _OK = 0
@@ -560,10 +560,21 @@ def kernel_covers(z: np.ndarray) -> bool:
     return bool(np.all(fin.all(axis=1) | ~fin.any(axis=1)))
 
 
-def ud_filter_fast(system, z, *, sensitivities: bool = True) -> UDFilterRun:
+def kernel_inputs(system) -> tuple[np.ndarray, ...]:
+    """The 14 arrays of ``system`` as the kernels take them (float64, C order), in the
+    order Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0."""
+    S = system
+    return (
+        _f64(S.Phi), _f64(S.Gamma), _f64(S.H), _f64(S.Q), _f64(S.R), _f64(S.x0bar), _f64(S.Pi0),
+        _f64(S.dPhi), _f64(S.dGamma), _f64(S.dH), _f64(S.dQ), _f64(S.dR), _f64(S.dx0bar), _f64(S.dPi0),
+    )
+
+
+def ud_filter_fast(system, z, *, sensitivities: bool = True, inputs: tuple | None = None) -> UDFilterRun:
     """Algorithm 1 (and 2 with ``sensitivities``) by the compiled kernel.
 
     Same contract and results as :func:`aqf.udfilter.ud_filter` (to rounding, ~1e-13).
+    ``inputs``: :func:`kernel_inputs` of ``system`` when the caller has them already.
     """
     S = system
     z = np.asarray(z, dtype=np.float64)
@@ -571,7 +582,8 @@ def ud_filter_fast(system, z, *, sensitivities: bool = True) -> UDFilterRun:
         return ud_filter(S, z, sensitivities=sensitivities)
     z = np.ascontiguousarray(z)
     N, m = z.shape
-    n, q, p = S.n, S.q, S.p
+    mats = kernel_inputs(S) if inputs is None else inputs
+    n, q, p = mats[0].shape[0], mats[1].shape[1], mats[7].shape[0]
     sens = bool(sensitivities and p > 0)
     g = np.empty((N + 1, n))
     U_P_all = np.empty((N + 1, n, n))
@@ -586,10 +598,6 @@ def ud_filter_fast(system, z, *, sensitivities: bool = True) -> UDFilterRun:
     else:
         dg = np.empty((0, N + 1, n))
         db_all = dD_B_all = np.empty((0, N, m))
-    mats = (
-        _f64(S.Phi), _f64(S.Gamma), _f64(S.H), _f64(S.Q), _f64(S.R), _f64(S.x0bar), _f64(S.Pi0),
-        _f64(S.dPhi), _f64(S.dGamma), _f64(S.dH), _f64(S.dQ), _f64(S.dR), _f64(S.dx0bar), _f64(S.dPi0),
-    )
     if n == 4 and m == 1 and q == 1 and (p in (2, 3) or not sens):
         kern = (_filter_kernel_4112 if p == 2 else _filter_kernel_4113) if sens else _filter_kernel_411
         status = kern(*mats, z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all)
@@ -672,14 +680,25 @@ def _rows_arrays(rows):
     return out
 
 
-def window_residuals(z, structure, g, dg, W, burn_in=0, *, system=None):
+def observability_derivative(system, structure, W) -> np.ndarray:
+    """dW*/dtheta, (p, n, n), of ``system`` with W* = ``W``, compiled (the product rule
+    of :func:`aqf.observability.observability_matrix_derivative`)."""
+    rows_j, rows_k, _ = _rows_arrays(structure.rows)
+    W = _f64(W)
+    dW = np.empty((system.dPhi.shape[0], rows_j.shape[0], W.shape[1]))
+    _observability_derivative(_f64(system.Phi), W, _f64(system.dPhi), _f64(system.dH), rows_j, rows_k, dW)
+    return dW
+
+
+def window_residuals(z, structure, g, dg, W, burn_in=0, *, system=None, dW=None):
     """The AQF window residuals (eq. 15, 18, 21), compiled: ``(eps, deps, present)``.
 
     The contract of :func:`aqf.functional.window_residuals_reference` (the numpy
     reference, parameters and results there), the same sums in the same order: ``eps``
     (T, n), ``deps`` (p, T, n) or None without ``dg``, ``present`` the number of finite
     components of ``eps``; T = N - s + 1. With ``dg`` given, dW*/dtheta is computed here
-    from ``system`` (the product rule of :func:`aqf.observability.observability_matrix_derivative`).
+    from ``system`` (the product rule of :func:`aqf.observability.observability_matrix_derivative`),
+    unless the caller gives it as ``dW`` (:func:`observability_derivative`).
     """
     rows_j, rows_k, s = _rows_arrays(structure.rows)
     T = z.shape[0] - s + 1
@@ -693,8 +712,7 @@ def window_residuals(z, structure, g, dg, W, burn_in=0, *, system=None):
     else:
         deps_out = np.empty((dg.shape[0], T, nr))
         dg_in = np.ascontiguousarray(dg, dtype=np.float64)
-        dW_in = np.empty((dg.shape[0], nr, W.shape[1]))
-        _observability_derivative(_f64(system.Phi), W, _f64(system.dPhi), _f64(system.dH), rows_j, rows_k, dW_in)
+        dW_in = observability_derivative(system, structure, W) if dW is None else _f64(dW)
     present = _window_residuals(
         np.ascontiguousarray(z, dtype=np.float64), rows_j, rows_k,
         np.ascontiguousarray(g, dtype=np.float64), dg_in, W, dW_in, int(burn_in), eps, deps_out,

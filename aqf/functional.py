@@ -24,7 +24,7 @@ from . import _kernels
 from .backend import uses_reference
 from .errors import SeriesTooShortError
 from .lqg import LqgSystem, ParametrisedModel, Purpose, check_series, check_theta
-from .memo import LruCache
+from .memo import RecentCache
 from .observability import (
     ObservabilityStructure,
     check_nonsingular,
@@ -104,8 +104,8 @@ _MAX_CACHED_SERIES_BYTES = 1 << 22
 #: Series remembered per (model, purpose, shape).
 _SERIES_PER_MODEL = 4
 
-_PROBLEMS = LruCache(8)
-_SYSTEMS = LruCache(8)
+_PROBLEMS = RecentCache(8)
+_SYSTEMS = RecentCache(8)
 
 
 class _Prepared(NamedTuple):
@@ -116,13 +116,16 @@ class _Prepared(NamedTuple):
 
 
 class _SystemAt(NamedTuple):
-    """S(theta) of one resolved model and, once asked for, W* of a structure."""
+    """S(theta) of one resolved model, its arrays as the kernels take them, and, once
+    asked for, W* of a structure with (compiled) dW*/dtheta."""
 
     model: ParametrisedModel
     theta: bytes
     system: LqgSystem
+    inputs: tuple
     structure: ObservabilityStructure | None = None
     W: np.ndarray | None = None
+    dW: np.ndarray | None = None
 
 
 def clear_caches() -> None:
@@ -131,30 +134,34 @@ def clear_caches() -> None:
     _SYSTEMS.clear()
 
 
-def _system(problem: Problem, theta) -> LqgSystem:
+def _system_at(problem: Problem, theta) -> _SystemAt:
     model = problem.model
     theta = check_theta(theta, len(model.param_names))
     key = theta.tobytes()
     hit = _SYSTEMS.get(id(model))
     if hit is not None and hit.model is model and hit.theta == key:
-        return hit.system
+        return hit
     model.check_domain(theta)
     system = model.system(theta)
-    _SYSTEMS.put(id(model), _SystemAt(model, key, system))
-    return system
+    hit = _SystemAt(model, key, system, _kernels.kernel_inputs(system))
+    _SYSTEMS.put(id(model), hit)
+    return hit
 
 
-def _observability(problem: Problem, system: LqgSystem) -> np.ndarray:
-    """W* of ``system`` (eq. 7), checked nonsingular; remembered with the system it belongs to."""
+def _observability(problem: Problem, system: LqgSystem) -> tuple[np.ndarray, np.ndarray | None]:
+    """W* of ``system`` (eq. 7), checked nonsingular, and its compiled derivative when the
+    system is the remembered one (else None: the window assembly computes it)."""
     structure = problem.structure
     hit = _SYSTEMS.get(id(problem.model))
     if hit is not None and hit.system is system and hit.structure == structure:
-        return hit.W
+        return hit.W, hit.dW
     W = observability_matrix(system.Phi, system.H, structure)
     check_nonsingular(W)
-    if hit is not None and hit.system is system:
-        _SYSTEMS.put(id(problem.model), hit._replace(structure=structure, W=W))
-    return W
+    if hit is None or hit.system is not system:
+        return W, None
+    dW = _kernels.observability_derivative(system, structure, W)
+    _SYSTEMS.put(id(problem.model), hit._replace(structure=structure, W=W, dW=dW))
+    return W, dW
 
 
 def _as_problem(model_or_problem, z, purpose: Purpose = "aqf") -> Problem:
@@ -186,9 +193,10 @@ def run_filter(problem: Problem, theta, *, sensitivities: bool = True) -> tuple[
     compiled :func:`aqf._kernels.ud_filter_fast`, or the numpy reference
     :func:`aqf.udfilter.ud_filter` under :func:`aqf.backend.use_reference`.
     """
-    system = _system(problem, theta)
-    ud_filter_pass = ud_filter if uses_reference() else _kernels.ud_filter_fast
-    return system, ud_filter_pass(system, problem.z, sensitivities=sensitivities)
+    at = _system_at(problem, theta)
+    if uses_reference():
+        return at.system, ud_filter(at.system, problem.z, sensitivities=sensitivities)
+    return at.system, _kernels.ud_filter_fast(at.system, problem.z, sensitivities=sensitivities, inputs=at.inputs)
 
 
 class AqfResiduals(NamedTuple):
@@ -235,8 +243,7 @@ class AqfResiduals(NamedTuple):
     def value_and_gradient(self) -> tuple[float, np.ndarray]:
         """:meth:`value` and :meth:`gradient` from one selection of the present components."""
         e, de = self._present()
-        value = float(e @ e) / (2.0 * self.n_windows)
-        return value, np.array([float(e @ d) for d in de]) / self.n_windows
+        return float(e @ e) / (2.0 * self.n_windows), np.array([e @ d for d in de]) / self.n_windows
 
     def least_squares(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Residual vector f and Jacobian (len(f), p) with 0.5 |f|^2 = J."""
@@ -339,9 +346,11 @@ def residuals_from_run(problem: Problem, system: LqgSystem, run: UDFilterRun, *,
     """
     structure = problem.structure
     z = problem.z
-    W = _observability(problem, system)
-    window_residuals = window_residuals_reference if uses_reference() else _kernels.window_residuals
-    eps, deps, present = window_residuals(z, structure, run.g, run.dg, W, burn_in, system=system)
+    W, dW = _observability(problem, system)
+    if uses_reference():
+        eps, deps, present = window_residuals_reference(z, structure, run.g, run.dg, W, burn_in, system=system)
+    else:
+        eps, deps, present = _kernels.window_residuals(z, structure, run.g, run.dg, W, burn_in, system=system, dW=dW)
     if present == 0:
         if burn_in and np.isfinite(z).any():  # every sample lies in some window
             T = eps.shape[0]

@@ -1,4 +1,4 @@
-"""A small thread-safe least-recently-used map (the caches of :mod:`aqf.functional`)."""
+"""A small thread-safe map that keeps the entries stored last (the caches of :mod:`aqf.functional`)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,15 @@ import threading
 from collections import OrderedDict
 from typing import Any, Hashable
 
-__all__ = ["LruCache"]
+__all__ = ["RecentCache"]
 
 
-class LruCache:
-    """At most ``size`` entries; a put beyond that drops the entry used least recently."""
+class RecentCache:
+    """At most ``size`` entries; storing one more drops the entry stored longest ago.
+
+    A lookup takes no lock (one dict read is atomic), so a hit costs a dict read; stores
+    and eviction are serialised.
+    """
 
     def __init__(self, size: int):
         self._size = size
@@ -18,17 +22,13 @@ class LruCache:
         self._lock = threading.Lock()
 
     def get(self, key: Hashable) -> Any | None:
-        """The value stored under ``key`` (now the most recent), or None."""
-        with self._lock:
-            value = self._entries.get(key)
-            if value is not None:
-                self._entries.move_to_end(key)
-            return value
+        """The value stored under ``key``, or None."""
+        return self._entries.get(key)
 
     def put(self, key: Hashable, value: Any) -> None:
         with self._lock:
+            self._entries.pop(key, None)
             self._entries[key] = value
-            self._entries.move_to_end(key)
             while len(self._entries) > self._size:
                 self._entries.popitem(last=False)
 

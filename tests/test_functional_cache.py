@@ -82,7 +82,7 @@ def test_remembered_equals_uncached_bit_for_bit(series, name, gaps, burn_in):
     again = public_calls(model, theta, z, burn_in)  # served from them
     problem = functional._as_problem(model, z)
     assert functional._as_problem(model, z.copy()) is problem  # the second call is a hit
-    assert functional._system(problem, theta) is functional._system(problem, theta.copy())
+    assert functional._system_at(problem, theta) is functional._system_at(problem, theta.copy())
     assert same_bits(first, fresh)
     assert same_bits(again, fresh)
 
