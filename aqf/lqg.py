@@ -114,6 +114,11 @@ class ParametrisedModel(Protocol):
     :mod:`aqf.batch`, :mod:`aqf.simulate`) uses these members and nothing else. theta may
     hold any parameters of the system, including the measurement noise R (``system``
     then fills ``dR``); its length p is ``len(param_names)``.
+
+    A model is an immutable value (a frozen dataclass, as the 4dDRCM is): ``system``
+    gives the same matrices for the same theta every time, and :mod:`aqf.functional`
+    remembers what it derived from a model object (its prepared problem, S(theta), W*)
+    for the next call with the same object.
     """
 
     param_names: tuple[str, ...]
@@ -191,7 +196,7 @@ def check_theta(theta: Sequence[float] | np.ndarray, p: int, field: str = "theta
         raise InputError(f"{field} must be {p} numbers: {exc}", field=field) from None
     if arr.shape != (p,):
         raise InputError(f"{field} must have shape ({p},), got {arr.shape}", field=field)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ParameterDomainError(f"{field} must be finite, got {arr.tolist()}", field=field)
     return arr
 

@@ -3,10 +3,12 @@
     python -m benchmarks.run            # full table (about 1-2 minutes, plus latency probes)
     python -m benchmarks.run --quick    # fewer repetitions, 200 subject-days, no latency probes
     python -m benchmarks.run --executor local celery   # the service end to end (benchmarks/service.py)
+    python -m benchmarks.run --check    # only the target lines; exit status 1 when one is missed
 
 Prints one table (docs/performance.md quotes it). Every timing is the best of several
 repetitions of a loop (wall clock, time.perf_counter), so a busy machine inflates both
-sides of a ratio less than a single measurement would. Not a test: nothing is asserted.
+sides of a ratio less than a single measurement would. Not a test; ``--check`` runs the
+named ratio targets (:data:`CHECK_SUITES`, benchmarks/check.py) and fails when one is missed.
 """
 
 from __future__ import annotations
@@ -28,12 +30,14 @@ import numpy as np
 import aqf
 from aqf import backend
 
-THETA_TRUE = np.array([0.01, 0.3])
-THETA0 = (1e-4, 1e-4)
-SEED = 20260101
-#: statsmodels' default L-BFGS is unbounded and walks into lambda < 0 (NaN likelihood)
-#: even from the truth; the same bounds as aqf's default_bounds() keep it in the domain.
-SM_BOUNDS = [(1e-6, 1.0), (1e-6, 10.0)]
+from . import speed
+from .check import Settings, best_time, fmt_t, report
+from .speed import SEED, SM_BOUNDS, THETA0, THETA_TRUE
+
+#: The suites of target lines that --check runs (benchmarks/check.py): each measures its
+#: ratios side by side in this process and returns them as Target lines.
+CHECK_SUITES = (speed.targets,)
+
 
 
 # ---------------------------------------------------------------------------------------
@@ -88,31 +92,6 @@ def statsmodels_peer(problem):
 # ---------------------------------------------------------------------------------------
 # timing helpers
 # ---------------------------------------------------------------------------------------
-def best_time(fn, *, min_time=0.2, repeats=5) -> float:
-    """Best over ``repeats`` of the mean time per call of a loop lasting >= min_time."""
-    fn()
-    t0 = time.perf_counter()
-    fn()
-    one = max(time.perf_counter() - t0, 1e-7)
-    loops = max(1, int(min_time / one))
-    best = float("inf")
-    for _ in range(repeats):
-        gc.collect()
-        t0 = time.perf_counter()
-        for _ in range(loops):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / loops)
-    return best
-
-
-def fmt_t(sec: float) -> str:
-    if sec < 1e-3:
-        return f"{sec * 1e6:.0f} us"
-    if sec < 1.0:
-        return f"{sec * 1e3:.2f} ms"
-    return f"{sec:.2f} s"
-
-
 def machine() -> dict:
     info = {"python": platform.python_version(), "platform": platform.platform()}
     try:
@@ -210,6 +189,10 @@ def main(argv=None) -> int:
     ap.add_argument("--n-jobs", type=int, default=None, help="workers for identify_many (default os.cpu_count())")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     ap.add_argument(
+        "--check", action="store_true",
+        help="measure only the target lines (CHECK_SUITES); exit status 1 naming each missed target",
+    )
+    ap.add_argument(
         "--blas-threads", type=int, default=1,
         help="BLAS threads for both sides (threadpoolctl; default 1: 2-thread OpenBLAS dot products on a "
         "shared 2-core machine are slower than one); 0 leaves the library default",
@@ -227,8 +210,11 @@ def main(argv=None) -> int:
     min_time = 0.05 if quick else 0.3
     repeats = 3 if quick else 7
     n_subjects = args.subjects or (200 if quick else 2000)
+    settings = Settings(quick, min_time, repeats, n_subjects, args.n_jobs or os.cpu_count() or 1)
 
     aqf.warmup()
+    if args.check:
+        return run_checks(settings)
     sim = aqf.Drcm4(u_star=36.0)
     model = aqf.Drcm4(u_star=36.0)  # prior "paper": x0bar = x0, Pi0 = diag(.5, .5, sigma^2, 1)
     z = aqf.simulate(sim, THETA_TRUE, 288, seed=SEED)
@@ -251,7 +237,7 @@ def main(argv=None) -> int:
     # 1. AQF value + gradient vs statsmodels loglike (value only)
     t_aqf = best_time(lambda: aqf.aqf_value_and_gradient(problem, theta), min_time=min_time, repeats=repeats)
     t_sm_ll = best_time(lambda: mod.loglike(theta), min_time=min_time, repeats=repeats)
-    rows.append(("1. AQF value+gradient vs sm loglike (value only)", t_aqf, t_sm_ll, 1.5, "N = 288"))
+    rows.append(("1. AQF value+gradient vs sm loglike (value only)", t_aqf, t_sm_ll, None, "N = 288, a prepared problem; targets: below"))
 
     # 2. MLE value + gradient vs statsmodels loglike + score
     t_mle = best_time(lambda: aqf.loglikelihood(problem, theta), min_time=min_time, repeats=repeats)
@@ -267,7 +253,7 @@ def main(argv=None) -> int:
     mle_fit = aqf.identify(model, z, THETA0, method="mle")
     t_mle_fit = best_time(lambda: aqf.identify(model, z, THETA0, method="mle"), min_time=min_time, repeats=repeats)
     rows.append((
-        "3. AQF fit from theta0 vs sm fit() from the truth", t_fit, t_sm_fit, 1 / 3,
+        "3. AQF fit from theta0 vs sm fit() from the truth", t_fit, t_sm_fit, None,
         f"ours {fit.n_evaluations} passes; sm {res_sm.mle_retvals.get('fcalls', '?')} loglike calls",
     ))
     rows.append((
@@ -356,7 +342,7 @@ def main(argv=None) -> int:
     print(f"|{'-' * (w + 2)}|{'-' * 12}|{'-' * 12}|{'-' * 9}|{'-' * 9}|------")
     for label, ours, theirs, target, note in rows:
         ratio = ours / theirs
-        tgt = "" if target is None else (f"<= {target:.2f}" if target != 1 / 3 else "<= 1/3")
+        tgt = "" if target is None else f"<= {target:.2f}"
         print(f"| {label:<{w}} | {fmt_t(ours):>10} | {fmt_t(theirs):>10} | {ratio:>7.3f} | {tgt:>7} | {note}")
         numbers[label] = dict(ours=ours, peer=theirs, ratio=ratio, target=target)
     print(
@@ -398,6 +384,10 @@ def main(argv=None) -> int:
         print("first call in a fresh process (`import aqf; aqf.warmup()`, NUMBA_CACHE_DIR = a new temp dir):")
         for label, (imp, wu) in latency.items():
             print(f"  {label}: import {imp:.2f} s, warmup {wu:.2f} s")
+    print()
+    targets = [t for suite in CHECK_SUITES for t in suite(settings)]
+    report(targets)
+    numbers["targets"] = [t._asdict() for t in targets]
     try:
         print(f"load average (end): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     except OSError:
@@ -405,6 +395,21 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(numbers, fh, indent=1, default=float)
+    return 0
+
+
+def run_checks(settings: Settings) -> int:
+    """The target lines of every suite; 1 (and the names) when any is missed."""
+    try:
+        print(f"load average (start): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    except OSError:
+        pass
+    targets = [t for suite in CHECK_SUITES for t in suite(settings)]
+    missed = report(targets)
+    if missed:
+        print(f"MISSED {len(missed)} of {len(targets)} targets: " + "; ".join(t.name for t in missed))
+        return 1
+    print(f"all {len(targets)} targets met")
     return 0
 
 
