@@ -2,8 +2,9 @@
 
 * The event loop never runs CPU work: routes only call ``submit``/``cancel`` (non-blocking).
 * The dispatcher thread claims a queued job in the store under a lease held by this
-  executor (queued -> running), sends its plain data to an idle worker process, and writes
-  the answer (succeeded/failed) to the store as the lease holder.
+  executor (queued -> running) and sends its plain data to an idle worker process; a writer
+  thread writes the answers (succeeded/failed) to the store as the lease holder, so the
+  dispatcher hands out the next job while a result is being written.
 * Every third of a lease it renews the leases it holds; a job missing from the renewal was
   canceled (possibly through another server on the same database): its worker is killed.
   It also re-queues any expired lease it sees and takes over queued jobs nobody dispatched
@@ -23,6 +24,7 @@ import collections
 import logging
 import multiprocessing as mp
 import os
+import queue
 import threading
 import time
 from multiprocessing.connection import wait
@@ -90,12 +92,17 @@ class LocalExecutor(Executor):
         self._thread: threading.Thread | None = None
         self._idle_deaths = 0
         self._unwritten: list[tuple[str, str, dict[str, Any], int]] = []  # finishes the store refused; retried
+        self._unwritten_lock = threading.Lock()
+        self._answers: queue.Queue[tuple[str, str, dict[str, Any]] | None] = queue.Queue()  # for the writer
+        self._writer: threading.Thread | None = None
 
     # ------------------------------------------------------------------ interface
     def start(self) -> None:
         """Start the pool; queued jobs already in the store are taken up by the first housekeeping."""
         self._workers = [_Worker(self.ctx, self.job_function) for _ in range(self.n_workers)]
         self._thread = threading.Thread(target=self._run, name="aqf-dispatcher", daemon=True)
+        self._writer = threading.Thread(target=self._write_answers, name="aqf-result-writer", daemon=True)
+        self._writer.start()
         self._thread.start()
         log.info("local executor started with %d worker process(es)", self.n_workers)
 
@@ -119,6 +126,9 @@ class LocalExecutor(Executor):
         self._wake()
         if self._thread is not None:
             self._thread.join(10)
+        if self._writer is not None:  # the answers already received are written before the leases go back
+            self._answers.put(None)
+            self._writer.join(30)
         for w in self._workers:
             try:
                 w.conn.send(None)
@@ -144,7 +154,7 @@ class LocalExecutor(Executor):
         log.info("local executor stopped")
 
     def healthy(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return all(t is not None and t.is_alive() for t in (self._thread, self._writer))
 
     # ------------------------------------------------------------------ dispatcher
     def _wake(self) -> None:
@@ -213,11 +223,13 @@ class LocalExecutor(Executor):
                 return False
             if _attempt == 0:
                 log.warning("job %s: could not write status %s (%s); retrying", job_id, status, type(e).__name__)
-            self._unwritten.append((job_id, status, kw, _attempt + 1))
+            with self._unwritten_lock:
+                self._unwritten.append((job_id, status, kw, _attempt + 1))
             return False
 
     def _retry_unwritten(self) -> None:
-        pending, self._unwritten = self._unwritten, []
+        with self._unwritten_lock:
+            pending, self._unwritten = self._unwritten, []
         for job_id, status, kw, attempt in pending:
             self._finish(job_id, status, attempt, **kw)
 
@@ -225,13 +237,18 @@ class LocalExecutor(Executor):
         status, job_id, outcome = msg
         if job_id != w.job_id:  # an answer for a job we gave up on
             return
-        w.job_id = None
-        try:  # the worker computes its next job while this one's result is written
-            self._dispatch()
-        except Exception:  # the store refused the claim: the next step dispatches again
-            log.warning("could not hand the next job to a worker; retrying", exc_info=True)
-        done = self._finish(job_id, status, **with_instance(outcome, job_id))
-        log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
+        w.job_id = None  # free for the next job at once: the writer thread stores this answer
+        self._answers.put((job_id, status, with_instance(outcome, job_id)))
+
+    def _write_answers(self) -> None:
+        while (answer := self._answers.get()) is not None:
+            job_id, status, outcome = answer
+            try:
+                done = self._finish(job_id, status, **outcome)
+            except Exception:  # noqa: BLE001 - never lose the writer; the lease expires and the job is retried
+                log.exception("job %s: writing its answer failed", job_id)
+                continue
+            log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
 
     def _on_death(self, i: int, w: _Worker) -> None:
         code = w.proc.exitcode
