@@ -39,7 +39,7 @@ from typing import Any, Callable
 from ..store.base import JobStore
 from .base import Executor, ExecutorUnavailable
 from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, compute, import_string, inputs_missing_problem,
-                     is_data_error, job_inputs, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
+                     is_data_error, job_inputs, retrying, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
 
 log = logging.getLogger("app.executor")
 
@@ -250,7 +250,7 @@ def run_jobs(task_id: str, job_ids: list[str]) -> None:
     rt = _runtime
     assert rt is not None, "the worker runtime is set up by worker_process_init"
     worker_id = f"{rt.identity}:{task_id[:12]}"
-    claimed = _retrying(lambda: rt.store.claim_jobs(job_ids, worker_id, rt.policy.lease_seconds))
+    claimed = retrying(lambda: rt.store.claim_jobs(job_ids, worker_id, rt.policy.lease_seconds))
     if not claimed:
         return
     pending = deque(claimed)
@@ -284,10 +284,10 @@ def _still_ours(store: JobStore, job_id: str, worker_id: str) -> bool:
 
 
 def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) -> None:
-    job = _retrying(lambda: rt.store.get_job(job_id))
+    job = retrying(lambda: rt.store.get_job(job_id))
     if job is None or job["status"] != "running" or job["worker_id"] != worker_id:
         return
-    inputs = _retrying(lambda: job_inputs(rt.store, job, rt.configs))
+    inputs = retrying(lambda: job_inputs(rt.store, job, rt.configs))
     if inputs is None:
         _complete(rt, worker_id, job_id, "failed", error=inputs_missing_problem(job_id))
         return
@@ -299,28 +299,15 @@ def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) ->
 
 def _complete(rt: _WorkerRuntime, worker_id: str, job_id: str, status: str, **kw: Any) -> None:
     try:
-        done = _retrying(lambda: rt.store.finish_job(job_id, status, worker_id=worker_id, **kw), data_errors=True)
+        done = retrying(lambda: rt.store.finish_job(job_id, status, worker_id=worker_id, **kw), data_errors=True)
     except Exception as e:  # noqa: BLE001 - the result cannot be stored (not JSON): fail the job
         if status != "succeeded" or not is_data_error(e):
             raise
-        done = _retrying(lambda: rt.store.finish_job(job_id, "failed", worker_id=worker_id,
+        done = retrying(lambda: rt.store.finish_job(job_id, "failed", worker_id=worker_id,
                                                      error=unstorable_problem(job_id, type(e).__name__)))
     if done and rt.notifier is not None:
         rt.notifier.notify(job_id)
     log.info("job %s %s", job_id, status if done else "finished after cancel: outcome discarded")
-
-
-def _retrying(call: Callable[[], Any], attempts: int = 40, data_errors: bool = False) -> Any:
-    """A store call retried through a short outage (about 20 s), then its error raised."""
-    for i in range(attempts):
-        try:
-            return call()
-        except JobAbandoned:
-            raise
-        except Exception as e:  # noqa: BLE001
-            if (data_errors and is_data_error(e)) or i == attempts - 1:
-                raise
-            time.sleep(0.5)
 
 
 def configure_worker(app: Any, settings: Any, job_function: str = DEFAULT_JOB_FUNCTION) -> None:

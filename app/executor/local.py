@@ -2,7 +2,8 @@
 
 * The event loop never runs CPU work: routes only call ``submit``/``cancel`` (non-blocking).
 * The dispatcher thread claims a queued job in the store under a lease held by this
-  executor (queued -> running) and sends its plain data to an idle worker process; a writer
+  executor (queued -> running) and sends its id to an idle worker process, which reads the
+  job's series and config from the store over its own connection; a writer
   thread writes the answers (succeeded/failed) to the store as the lease holder, so the
   dispatcher hands out the next job while a result is being written.
 * Every third of a lease it renews the leases it holds; a job missing from the renewal was
@@ -33,8 +34,8 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
-from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, inputs_missing_problem, is_data_error,
-                     job_inputs, timeout_problem, unstorable_problem, with_instance, worker_identity, worker_main)
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, is_data_error, timeout_problem, unstorable_problem,
+                     with_instance, worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -43,9 +44,10 @@ log = logging.getLogger("app.executor")
 
 
 class _Worker:
-    def __init__(self, ctx: Any, job_function: str):
+    def __init__(self, ctx: Any, job_function: str, store_arguments: dict[str, Any]):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=worker_main, args=(child, job_function), daemon=True, name="aqf-worker")
+        self.proc = ctx.Process(target=worker_main, args=(child, job_function, store_arguments), daemon=True,
+                                name="aqf-worker")
         self.proc.start()
         child.close()
         self.job_id: str | None = None
@@ -72,7 +74,6 @@ class LocalExecutor(Executor):
         self.notifier = notifier  # told of every job that finished (webhooks)
         self.policy = policy
         self.worker_id = worker_identity("local")
-        self._configs = ConfigCache()
         self._next_housekeeping = 0.0
         self._housekept = False
         self.n_workers = max(1, int(workers))
@@ -99,7 +100,7 @@ class LocalExecutor(Executor):
     # ------------------------------------------------------------------ interface
     def start(self) -> None:
         """Start the pool; queued jobs already in the store are taken up by the first housekeeping."""
-        self._workers = [_Worker(self.ctx, self.job_function) for _ in range(self.n_workers)]
+        self._workers = [self._new_worker() for _ in range(self.n_workers)]
         self._thread = threading.Thread(target=self._run, name="aqf-dispatcher", daemon=True)
         self._writer = threading.Thread(target=self._write_answers, name="aqf-result-writer", daemon=True)
         self._writer.start()
@@ -267,12 +268,15 @@ class LocalExecutor(Executor):
             log.warning("idle worker died (exit code %s); restarting", code)
             time.sleep(min(5.0, 0.05 * 2 ** min(self._idle_deaths, 7)))
         if not self._stop.is_set():
-            self._workers[i] = _Worker(self.ctx, self.job_function)
+            self._workers[i] = self._new_worker()
+
+    def _new_worker(self) -> _Worker:
+        return _Worker(self.ctx, self.job_function, self.store.reopen_arguments())
 
     def _replace(self, w: _Worker) -> None:
         w.kill()
         i = self._workers.index(w)
-        self._workers[i] = _Worker(self.ctx, self.job_function)
+        self._workers[i] = self._new_worker()
 
     def _handle_cancels(self) -> None:
         with self._lock:
@@ -342,17 +346,10 @@ class LocalExecutor(Executor):
         self.store.set_dispatched(orphans)
 
     def _start_on(self, w: _Worker, job_id: str) -> bool:
-        job = self.store.get_job(job_id)
-        if job is None or job["status"] != "queued":
-            return False
         if not self.store.claim_jobs([job_id], self.worker_id, self.policy.lease_seconds):
-            return False
-        inputs = job_inputs(self.store, job, self._configs)
-        if inputs is None:
-            self._finish(job_id, "failed", error=inputs_missing_problem(job_id))
-            return False
+            return False  # not queued any more (canceled, erased, taken by another server)
         try:
-            w.conn.send((job_id, *inputs))
+            w.conn.send(job_id)
         except (OSError, ValueError):
             self._finish(job_id, "failed", error=problem_document(
                 500, "could not hand the job to a worker process", type_=TYPE_BASE + "worker-crashed",

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import importlib
 import os
+import secrets
 import signal
 import socket
-import secrets
+import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -153,11 +154,19 @@ def with_instance(outcome: dict[str, Any], job_id: str) -> dict[str, Any]:
     return outcome
 
 
-def worker_main(conn: Any, job_function: str) -> None:
-    """The local pool's worker process: plain-data jobs over a pipe, answers back."""
+def worker_main(conn: Any, job_function: str, store_arguments: dict[str, Any]) -> None:
+    """The local pool's worker process: claimed job ids over a pipe, answers back.
+
+    The worker reads a job's series and config from the store itself (its own connection),
+    so the dispatcher's only store work per job is the claim; the answers go back to the
+    parent, which writes them as the lease holder.
+    """
+    from ..store.sql import SqlStore
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
     fn = import_string(job_function)
     warmup()
+    store, configs = SqlStore(**store_arguments), ConfigCache()
     while True:
         try:
             msg = conn.recv()
@@ -165,9 +174,32 @@ def worker_main(conn: Any, job_function: str) -> None:
             return  # the parent is gone
         if msg is None:
             return
-        job_id, series, config = msg
-        status, outcome = compute(fn, series, config)
+        job_id = msg
+        status, outcome = _run_claimed(fn, store, configs, job_id)
         try:
             conn.send((status, job_id, outcome))
         except (BrokenPipeError, OSError):
             return
+
+
+def retrying(call: Callable[[], Any], attempts: int = 40, data_errors: bool = False) -> Any:
+    """A store call retried through a short outage (about 20 s), then its error raised.
+
+    With ``data_errors`` an error of the data (:func:`is_data_error`) is raised at once:
+    trying again cannot help. (A BaseException, such as a worker's abandon signal, passes.)
+    """
+    for i in range(attempts):
+        try:
+            return call()
+        except Exception as e:  # noqa: BLE001
+            if (data_errors and is_data_error(e)) or i == attempts - 1:
+                raise
+            time.sleep(0.5)
+
+
+def _run_claimed(fn: Callable[..., Any], store: Any, configs: ConfigCache, job_id: str) -> tuple[str, dict[str, Any]]:
+    job = retrying(lambda: store.get_job(job_id))
+    inputs = None if job is None else retrying(lambda: job_inputs(store, job, configs))
+    if inputs is None:
+        return "failed", {"error": inputs_missing_problem(job_id)}
+    return compute(fn, *inputs)

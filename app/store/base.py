@@ -96,6 +96,10 @@ class JobStore(ABC):
     # running without a live holder for longer than one lease.
 
     @abstractmethod
+    def reopen_arguments(self) -> dict[str, Any]:
+        """Keyword arguments of a store on the same database, for another process to open."""
+
+    @abstractmethod
     def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
         """queued -> running under a lease held by ``worker_id``; the ids actually claimed.
 

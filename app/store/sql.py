@@ -231,6 +231,9 @@ class SqlStore(JobStore):
         if self.url.get_backend_name() == "sqlite":
             event.listen(self.engine, "connect", _sqlite_pragmas)
 
+    def reopen_arguments(self) -> dict[str, Any]:
+        return {"database_url": self.url.render_as_string(hide_password=False), "schema": self.schema}
+
     @property
     def is_sqlite(self) -> bool:
         return self.url.get_backend_name() == "sqlite"
