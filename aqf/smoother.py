@@ -413,7 +413,9 @@ def linear_functional_variance(smoothed: SmootherRun, weights: np.ndarray, c: np
     if compiled is None:
         compiled = not uses_reference()
     if compiled:
-        f = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
+        # writeable C arrays: numba types a read-only array apart (the models' readout vectors
+        # are), which would compile a second specialisation at run time, outside aqf.warmup
+        f = lambda x: np.require(x, dtype=float, requirements=("C", "W"))  # noqa: E731
         return max(float(_functional_variance_kernel(f(U), f(d), f(J), f(a[lo : hi + 1]), f(c))), 0.0)
     Pc = np.einsum("tij,tj,tkj,k->ti", U, d, U, c)  # P[t|N] c
     total = float(np.sum(a[lo : hi + 1] ** 2 * (Pc @ c)))

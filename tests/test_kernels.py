@@ -193,6 +193,21 @@ def test_warmup_is_cheap_once_compiled():
     assert "warmup" in aqf.__all__ and aqf.warmup is warmup
 
 
+def test_a_smoothed_estimate_needs_no_kernel_beyond_the_warmup():
+    """estimate(smooth=True) after aqf.warmup: no kernel compiles a further specialisation
+    (a worker, and the image, would otherwise compile at its first job)."""
+    from aqf import smoother
+
+    aqf.warmup()
+    kernels = (smoother._smoother_kernel, smoother._functional_variance_kernel, _kernels._filter_kernel_4112,
+               _kernels._filter_kernel_411)
+    before = [len(k.signatures) for k in kernels]
+    z = aqf.simulate(aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2, u_star=36.0), theta=(0.01, 0.3), n=576, seed=3)
+    z[100:110] = np.nan
+    aqf.estimate(aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2), (0.01, 0.3), z, smooth=True, tau=5.0)
+    assert [len(k.signatures) for k in kernels] == before
+
+
 def test_cache_dir_fallback_when_nothing_is_writable(monkeypatch):
     """A read-only package dir and no writable user cache: the numba cache goes to the temp dir."""
     from numba.core import config
