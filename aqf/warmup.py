@@ -42,10 +42,9 @@ def warmup(all_sizes: bool = False) -> float:
         W = np.ones((4, 4))
         window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
     smoothed = ud_rts_smoother(S, run, z, compiled=True)  # estimate(smooth=True): the per-day answers
-    # the variance of a day's average: with the model's read-only readout weights (what
-    # estimate passes) and with a writable copy (numba compiles one version for each)
-    for c in (model.readout.daily_mean, np.array(model.readout.daily_mean)):
-        linear_functional_variance(smoothed, np.full(12, 1.0 / 12), c, compiled=True)
+    # the variance of a day's average, with the model's read-only readout weights as estimate
+    # passes them (linear_functional_variance hands the kernel writeable copies: one version)
+    linear_functional_variance(smoothed, np.full(12, 1.0 / 12), model.readout.daily_mean, compiled=True)
     # the same with the measurement noise as a third parameter (its own constant-size kernel)
     noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
     ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)
