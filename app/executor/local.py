@@ -2,8 +2,10 @@
 
 * The event loop never runs CPU work: routes only call ``submit``/``cancel`` (non-blocking).
 * The dispatcher thread claims a queued job in the store under a lease held by this
-  executor (queued -> running), sends its plain data to an idle worker process, and writes
-  the answer (succeeded/failed) to the store as the lease holder.
+  executor (queued -> running) and sends its id to an idle worker process, which reads the
+  job's series and config from the store over its own connection; a writer
+  thread writes the answers (succeeded/failed) to the store as the lease holder, so the
+  dispatcher hands out the next job while a result is being written.
 * Every third of a lease it renews the leases it holds; a job missing from the renewal was
   canceled (possibly through another server on the same database): its worker is killed.
   It also re-queues any expired lease it sees and takes over queued jobs nobody dispatched
@@ -23,6 +25,7 @@ import collections
 import logging
 import multiprocessing as mp
 import os
+import queue
 import threading
 import time
 from multiprocessing.connection import wait
@@ -31,8 +34,8 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import JobStore
 from .base import Executor
-from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, inputs_missing_problem, is_data_error,
-                     job_inputs, timeout_problem, unstorable_problem, with_instance, worker_identity, worker_main)
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, is_data_error, timeout_problem, unstorable_problem,
+                     with_instance, worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -41,9 +44,10 @@ log = logging.getLogger("app.executor")
 
 
 class _Worker:
-    def __init__(self, ctx: Any, job_function: str):
+    def __init__(self, ctx: Any, job_function: str, store_arguments: dict[str, Any]):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=worker_main, args=(child, job_function), daemon=True, name="aqf-worker")
+        self.proc = ctx.Process(target=worker_main, args=(child, job_function, store_arguments), daemon=True,
+                                name="aqf-worker")
         self.proc.start()
         child.close()
         self.job_id: str | None = None
@@ -70,7 +74,6 @@ class LocalExecutor(Executor):
         self.notifier = notifier  # told of every job that finished (webhooks)
         self.policy = policy
         self.worker_id = worker_identity("local")
-        self._configs = ConfigCache()
         self._next_housekeeping = 0.0
         self._housekept = False
         self.n_workers = max(1, int(workers))
@@ -90,12 +93,17 @@ class LocalExecutor(Executor):
         self._thread: threading.Thread | None = None
         self._idle_deaths = 0
         self._unwritten: list[tuple[str, str, dict[str, Any], int]] = []  # finishes the store refused; retried
+        self._unwritten_lock = threading.Lock()
+        self._answers: queue.Queue[tuple[str, str, dict[str, Any]] | None] = queue.Queue()  # for the writer
+        self._writer: threading.Thread | None = None
 
     # ------------------------------------------------------------------ interface
     def start(self) -> None:
         """Start the pool; queued jobs already in the store are taken up by the first housekeeping."""
-        self._workers = [_Worker(self.ctx, self.job_function) for _ in range(self.n_workers)]
+        self._workers = [self._new_worker() for _ in range(self.n_workers)]
         self._thread = threading.Thread(target=self._run, name="aqf-dispatcher", daemon=True)
+        self._writer = threading.Thread(target=self._write_answers, name="aqf-result-writer", daemon=True)
+        self._writer.start()
         self._thread.start()
         log.info("local executor started with %d worker process(es)", self.n_workers)
 
@@ -119,6 +127,9 @@ class LocalExecutor(Executor):
         self._wake()
         if self._thread is not None:
             self._thread.join(10)
+        if self._writer is not None:  # the answers already received are written before the leases go back
+            self._answers.put(None)
+            self._writer.join(30)
         for w in self._workers:
             try:
                 w.conn.send(None)
@@ -144,7 +155,7 @@ class LocalExecutor(Executor):
         log.info("local executor stopped")
 
     def healthy(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return all(t is not None and t.is_alive() for t in (self._thread, self._writer))
 
     # ------------------------------------------------------------------ dispatcher
     def _wake(self) -> None:
@@ -213,11 +224,13 @@ class LocalExecutor(Executor):
                 return False
             if _attempt == 0:
                 log.warning("job %s: could not write status %s (%s); retrying", job_id, status, type(e).__name__)
-            self._unwritten.append((job_id, status, kw, _attempt + 1))
+            with self._unwritten_lock:
+                self._unwritten.append((job_id, status, kw, _attempt + 1))
             return False
 
     def _retry_unwritten(self) -> None:
-        pending, self._unwritten = self._unwritten, []
+        with self._unwritten_lock:
+            pending, self._unwritten = self._unwritten, []
         for job_id, status, kw, attempt in pending:
             self._finish(job_id, status, attempt, **kw)
 
@@ -225,13 +238,18 @@ class LocalExecutor(Executor):
         status, job_id, outcome = msg
         if job_id != w.job_id:  # an answer for a job we gave up on
             return
-        w.job_id = None
-        try:  # the worker computes its next job while this one's result is written
-            self._dispatch()
-        except Exception:  # the store refused the claim: the next step dispatches again
-            log.warning("could not hand the next job to a worker; retrying", exc_info=True)
-        done = self._finish(job_id, status, **with_instance(outcome, job_id))
-        log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
+        w.job_id = None  # free for the next job at once: the writer thread stores this answer
+        self._answers.put((job_id, status, with_instance(outcome, job_id)))
+
+    def _write_answers(self) -> None:
+        while (answer := self._answers.get()) is not None:
+            job_id, status, outcome = answer
+            try:
+                done = self._finish(job_id, status, **outcome)
+            except Exception:  # noqa: BLE001 - never lose the writer; the lease expires and the job is retried
+                log.exception("job %s: writing its answer failed", job_id)
+                continue
+            log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
 
     def _on_death(self, i: int, w: _Worker) -> None:
         code = w.proc.exitcode
@@ -250,12 +268,15 @@ class LocalExecutor(Executor):
             log.warning("idle worker died (exit code %s); restarting", code)
             time.sleep(min(5.0, 0.05 * 2 ** min(self._idle_deaths, 7)))
         if not self._stop.is_set():
-            self._workers[i] = _Worker(self.ctx, self.job_function)
+            self._workers[i] = self._new_worker()
+
+    def _new_worker(self) -> _Worker:
+        return _Worker(self.ctx, self.job_function, self.store.reopen_arguments())
 
     def _replace(self, w: _Worker) -> None:
         w.kill()
         i = self._workers.index(w)
-        self._workers[i] = _Worker(self.ctx, self.job_function)
+        self._workers[i] = self._new_worker()
 
     def _handle_cancels(self) -> None:
         with self._lock:
@@ -325,17 +346,10 @@ class LocalExecutor(Executor):
         self.store.set_dispatched(orphans)
 
     def _start_on(self, w: _Worker, job_id: str) -> bool:
-        job = self.store.get_job(job_id)
-        if job is None or job["status"] != "queued":
-            return False
         if not self.store.claim_jobs([job_id], self.worker_id, self.policy.lease_seconds):
-            return False
-        inputs = job_inputs(self.store, job, self._configs)
-        if inputs is None:
-            self._finish(job_id, "failed", error=inputs_missing_problem(job_id))
-            return False
+            return False  # not queued any more (canceled, erased, taken by another server)
         try:
-            w.conn.send((job_id, *inputs))
+            w.conn.send(job_id)
         except (OSError, ValueError):
             self._finish(job_id, "failed", error=problem_document(
                 500, "could not hand the job to a worker process", type_=TYPE_BASE + "worker-crashed",
