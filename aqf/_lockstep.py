@@ -173,7 +173,7 @@ def lockstep_values(systems, z_lanes: np.ndarray, rows, *, objective: str, burn_
     -------
     values : (L,) the objective per lane; NaN where the lane failed (a UD factorisation,
         a non-finite sample, no window): the caller decides what a failed lane means.
-    W : (L, n, n) W* per lane, for the caller's rank check.
+    W : (L, n, n) W* (eq. 7) of each lane, the matrix its AQF window residuals used.
     """
     S0 = systems[0]
     n, m, q = S0.n, S0.m, S0.q
