@@ -79,7 +79,10 @@ from numba import njit  # noqa: E402
 
 from .udfilter import UDFilterRun, ud_filter
 
-__all__ = ["ud_filter_fast", "kernel_inputs", "window_residuals", "observability_derivative", "kernel_covers"]
+__all__ = [
+    "ud_filter_fast", "kernel_inputs", "window_residuals", "observability_derivative", "kernel_covers",
+    "pack_system", "pack_observability", "public_aqf_pass", "public_loglikelihood_pass",
+]
 
 # Kernel status codes (anything but OK re-runs the reference, which raises the right error).
 _OK = 0
@@ -718,3 +721,187 @@ def window_residuals(z, structure, g, dg, W, burn_in=0, *, system=None, dW=None)
         np.ascontiguousarray(g, dtype=np.float64), dg_in, W, dW_in, int(burn_in), eps, deps_out,
     )
     return eps, (None if dg is None else deps_out), int(present)
+
+
+# ---------------------------------------------------------------------------------------
+# The public value/gradient calls in one compiled call (aqf.functional)
+# ---------------------------------------------------------------------------------------
+# aqf.aqf_value_and_gradient, aqf.aqf_value and aqf.loglikelihood of a 4dDRCM-size model
+# (n = 4, m = q = 1, p = 2 or 3) run the filter kernel above, the window kernel and the
+# sums in one call on flat arrays prepared once per theta: a handful of arguments for
+# numba to dispatch instead of 34, no output arrays to allocate in Python, and only a
+# float and a fresh gradient returned. The sums run in the order of the lockstep kernels
+# (aqf._lockstep): sequentially over the present components, t then r.
+_LOG_2PI = math.log(2.0 * math.pi)
+#: Entries of the flat arrays of :func:`pack_system` (+ this per parameter) and :func:`pack_observability`.
+_SYSTEM_SIZE = 16 + 4 + 4 + 1 + 1 + 4 + 16
+_OBSERVABILITY_SIZE = 16
+
+
+def pack_system(inputs: tuple) -> np.ndarray | None:
+    """The :func:`kernel_inputs` of a 4dDRCM-size system (n = 4, m = q = 1, p = 2 or 3) as
+    one flat float64 array for :func:`public_aqf_pass` and :func:`public_loglikelihood_pass`;
+    None for other sizes (the public calls then take the wrappers above)."""
+    Phi, Gamma, H, dPhi = inputs[0], inputs[1], inputs[2], inputs[7]
+    if Phi.shape != (4, 4) or Gamma.shape != (4, 1) or H.shape != (1, 4) or dPhi.shape[0] not in (2, 3):
+        return None
+    return np.concatenate([a.reshape(-1) for a in inputs])
+
+
+def pack_observability(W: np.ndarray, dW: np.ndarray) -> np.ndarray:
+    """W* (4, 4) and dW*/dtheta (p, 4, 4) as one flat float64 array for :func:`public_aqf_pass`."""
+    return np.concatenate((_f64(W).reshape(-1), _f64(dW).reshape(-1)))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _unpack_system(packed):
+    """The 14 arrays of :func:`pack_system`, as views, and p."""
+    p = (packed.shape[0] - _SYSTEM_SIZE) // _SYSTEM_SIZE
+    Phi = packed[0:16].reshape((4, 4))
+    Gamma = packed[16:20].reshape((4, 1))
+    H = packed[20:24].reshape((1, 4))
+    Q = packed[24:25].reshape((1, 1))
+    R = packed[25:26].reshape((1, 1))
+    x0bar = packed[26:30]
+    Pi0 = packed[30:46].reshape((4, 4))
+    o = _SYSTEM_SIZE
+    dPhi = packed[o : o + 16 * p].reshape((p, 4, 4))
+    o += 16 * p
+    dGamma = packed[o : o + 4 * p].reshape((p, 4, 1))
+    o += 4 * p
+    dH = packed[o : o + 4 * p].reshape((p, 1, 4))
+    o += 4 * p
+    dQ = packed[o : o + p].reshape((p, 1, 1))
+    o += p
+    dR = packed[o : o + p].reshape((p, 1, 1))
+    o += p
+    dx0bar = packed[o : o + 4 * p].reshape((p, 4))
+    o += 4 * p
+    dPi0 = packed[o : o + 16 * p].reshape((p, 4, 4))
+    return p, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _public_filter(packed, z, sens, g, dg, b_all, D_B_all, db_all, dD_B_all):
+    """One pass of the 4dDRCM-size kernel over z into the given arrays (the rest are scratch)."""
+    p, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _unpack_system(packed)
+    N = z.shape[0]
+    U_P_all = np.empty((N + 1, 4, 4))
+    D_P_all = np.empty((N + 1, 4))
+    U_B_all = np.empty((N, 1, 1))
+    if not sens:
+        return _filter_kernel_411(
+            Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+            z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
+        )
+    if p == 2:
+        return _filter_kernel_4112(
+            Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+            z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
+        )
+    return _filter_kernel_4113(
+        Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+        z, g, U_P_all, D_P_all, b_all, D_B_all, U_B_all, dg, db_all, dD_B_all,
+    )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _public_aqf_pass(packed, observed, z, rows_j, rows_k, burn_in, sens):
+    """(status, present, J, dJ) of the AQF (eq. 17, 20) at the system of ``packed``."""
+    N = z.shape[0]
+    p = (packed.shape[0] - _SYSTEM_SIZE) // _SYSTEM_SIZE
+    ps = p if sens else 0
+    g = np.empty((N + 1, 4))
+    dg = np.empty((ps, N + 1, 4))
+    status = _public_filter(
+        packed, z, sens, g, dg, np.empty((N, 1)), np.empty((N, 1)), np.empty((ps, N, 1)), np.empty((ps, N, 1))
+    )
+    grad = np.zeros(ps)
+    if status != _OK:
+        return status, 0, 0.0, grad
+    nr = rows_j.shape[0]
+    T = N - (np.max(rows_k) + 1) + 1
+    W = observed[0:_OBSERVABILITY_SIZE].reshape((4, 4))
+    dW = observed[_OBSERVABILITY_SIZE : _OBSERVABILITY_SIZE * (1 + ps)].reshape((ps, 4, 4))
+    eps = np.empty((T, nr))
+    deps = np.empty((ps, T, nr))
+    present = _window_residuals(z, rows_j, rows_k, g, dg, W, dW, burn_in, eps, deps)
+    ss = 0.0
+    for t in range(T):
+        for r in range(nr):
+            e = eps[t, r]
+            if math.isfinite(e):
+                ss += e * e
+                for i in range(ps):
+                    grad[i] += e * deps[i, t, r]
+    n_windows = present / nr
+    for i in range(ps):
+        grad[i] /= n_windows
+    return status, present, ss / (2.0 * n_windows), grad
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _public_loglikelihood_pass(packed, z, sens):
+    """(status, n_obs, log L, d log L / dtheta) at the system of ``packed`` (aqf.functional.loglikelihood_from_run)."""
+    N = z.shape[0]
+    p = (packed.shape[0] - _SYSTEM_SIZE) // _SYSTEM_SIZE
+    ps = p if sens else 0
+    b = np.empty((N, 1))
+    D_B = np.empty((N, 1))
+    db = np.empty((ps, N, 1))
+    dD_B = np.empty((ps, N, 1))
+    status = _public_filter(packed, z, sens, np.empty((N + 1, 4)), np.empty((ps, N + 1, 4)), b, D_B, db, dD_B)
+    grad = np.zeros(ps)
+    if status != _OK:
+        return status, 0, 0.0, grad
+    ll = 0.0
+    n_obs = 0
+    for t in range(N):
+        bb = b[t, 0]
+        if math.isfinite(bb):
+            D = D_B[t, 0]
+            n_obs += 1
+            ll += _LOG_2PI + math.log(D) + D * bb * bb
+            for i in range(ps):
+                grad[i] += dD_B[i, t, 0] / D + 2.0 * D * bb * db[i, t, 0] + bb * bb * dD_B[i, t, 0]
+    for i in range(ps):
+        grad[i] *= -0.5
+    return status, n_obs, -0.5 * ll, grad
+
+
+def _kernel_ready(z: np.ndarray) -> bool:
+    return z.dtype == np.float64 and z.ndim == 2 and z.shape[1] == 1 and z.flags.c_contiguous and z.flags.writeable
+
+
+def public_aqf_pass(packed, observed, z, rows, burn_in: int, sensitivities: bool):
+    """``(J, dJ/dtheta or None)`` of the AQF (eq. 17, 20) in one compiled call, or None.
+
+    ``packed``: :func:`pack_system` of S(theta); ``observed``: :func:`pack_observability`
+    of its W* and dW*/dtheta; ``z`` the problem's (N, 1) series; ``rows`` the structure's
+    rows. The filter and window kernels of :func:`ud_filter_fast` and
+    :func:`window_residuals`, so eps and deps are theirs bit for bit; J and dJ are summed
+    sequentially over the present components (aqf.functional.AqfResiduals sums the same
+    terms by BLAS). None where the wrappers must run instead (a failed factorisation, no
+    window present, a series the kernel does not take as it is): they raise the error.
+    """
+    if not _kernel_ready(z):
+        return None
+    rows_j, rows_k, _ = _rows_arrays(rows)
+    status, present, value, grad = _public_aqf_pass(packed, observed, z, rows_j, rows_k, int(burn_in), bool(sensitivities))
+    if status != _OK or present == 0:
+        return None
+    return value, (grad if sensitivities else None)
+
+
+def public_loglikelihood_pass(packed, z, sensitivities: bool):
+    """``(log L, gradient or None, n_obs)`` in one compiled call, or None (see :func:`public_aqf_pass`).
+
+    The filter kernel of :func:`ud_filter_fast`; the terms of
+    :func:`aqf.functional.loglikelihood_from_run` summed sequentially over the measured samples.
+    """
+    if not _kernel_ready(z):
+        return None
+    status, n_obs, value, grad = _public_loglikelihood_pass(packed, z, bool(sensitivities))
+    if status != _OK:
+        return None
+    return value, (grad if sensitivities else None), int(n_obs)

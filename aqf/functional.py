@@ -123,9 +123,13 @@ class _SystemAt(NamedTuple):
     theta: bytes
     system: LqgSystem
     inputs: tuple
+    packed: np.ndarray | None
+    """The inputs as one flat array for the one-call public passes (None: not a 4dDRCM size)."""
     structure: ObservabilityStructure | None = None
     W: np.ndarray | None = None
     dW: np.ndarray | None = None
+    observed: np.ndarray | None = None
+    """W and dW as one flat array for the one-call AQF pass (with ``packed``)."""
 
 
 def clear_caches() -> None:
@@ -136,14 +140,18 @@ def clear_caches() -> None:
 
 def _system_at(problem: Problem, theta) -> _SystemAt:
     model = problem.model
+    hit = _SYSTEMS.get(id(model))
+    if hit is not None and hit.model is model and type(theta) is np.ndarray and theta.ndim == 1 and theta.dtype == np.float64:
+        if theta.tobytes() == hit.theta:  # the bytes of a theta that passed the checks below
+            return hit
     theta = check_theta(theta, len(model.param_names))
     key = theta.tobytes()
-    hit = _SYSTEMS.get(id(model))
     if hit is not None and hit.model is model and hit.theta == key:
         return hit
     model.check_domain(theta)
     system = model.system(theta)
-    hit = _SystemAt(model, key, system, _kernels.kernel_inputs(system))
+    inputs = _kernels.kernel_inputs(system)
+    hit = _SystemAt(model, key, system, inputs, _kernels.pack_system(inputs))
     _SYSTEMS.put(id(model), hit)
     return hit
 
@@ -154,20 +162,34 @@ def system_at(problem: Problem, theta) -> LqgSystem:
     return _system_at(problem, theta).system
 
 
+def _checked_observability_matrix(problem: Problem, system: LqgSystem) -> np.ndarray:
+    """W* of ``system`` for the problem's structure (eq. 7), its rows checked independent."""
+    W = observability_matrix(system.Phi, system.H, problem.structure)
+    check_observable(system.Phi, system.H, problem.structure)  # W* is multiplied, never inverted: its rows must be independent
+    return W
+
+
+def _observed(problem: Problem, at: _SystemAt) -> _SystemAt:
+    """``at`` with W* of the problem's structure and its compiled derivative, remembered."""
+    structure = problem.structure
+    if at.structure == structure:
+        return at
+    W = _checked_observability_matrix(problem, at.system)
+    dW = _kernels.observability_derivative(at.system, structure, W)
+    observed = None if at.packed is None else _kernels.pack_observability(W, dW)
+    at = at._replace(structure=structure, W=W, dW=dW, observed=observed)
+    _SYSTEMS.put(id(problem.model), at)
+    return at
+
+
 def _observability(problem: Problem, system: LqgSystem) -> tuple[np.ndarray, np.ndarray | None]:
     """W* of ``system`` (eq. 7), its rows checked independent, and its compiled derivative when the
     system is the remembered one (else None: the window assembly computes it)."""
-    structure = problem.structure
     hit = _SYSTEMS.get(id(problem.model))
-    if hit is not None and hit.system is system and hit.structure == structure:
-        return hit.W, hit.dW
-    W = observability_matrix(system.Phi, system.H, structure)
-    check_observable(system.Phi, system.H, structure)  # W* is multiplied, never inverted: its rows must be independent
     if hit is None or hit.system is not system:
-        return W, None
-    dW = _kernels.observability_derivative(system, structure, W)
-    _SYSTEMS.put(id(problem.model), hit._replace(structure=structure, W=W, dW=dW))
-    return W, dW
+        return _checked_observability_matrix(problem, system), None
+    hit = _observed(problem, hit)
+    return hit.W, hit.dW
 
 
 def _as_problem(model_or_problem, z, purpose: Purpose = "aqf") -> Problem:
@@ -367,14 +389,38 @@ def residuals_from_run(problem: Problem, system: LqgSystem, run: UDFilterRun, *,
     return AqfResiduals(eps, deps, present / len(structure.rows))
 
 
+def _one_call_aqf(problem: Problem, theta, burn_in: int, gradient: bool) -> tuple[float, np.ndarray | None] | None:
+    """J and dJ of a 4dDRCM-size problem by :func:`aqf._kernels.public_aqf_pass`, or None
+    where :func:`aqf_residuals` must run (the reference backend, other sizes; the errors)."""
+    at = _system_at(problem, theta)
+    if at.packed is None or uses_reference():
+        return None
+    at = _observed(problem, at)
+    return _kernels.public_aqf_pass(at.packed, at.observed, problem.z, problem.structure.rows, burn_in, gradient)
+
+
 def aqf_value(model, theta, z=None, *, burn_in: int = 0) -> float:
-    """J(theta) of eq. 17."""
-    return aqf_residuals(model, theta, z, jacobian=False, burn_in=burn_in).value()
+    """J(theta) of eq. 17.
+
+    For the 4dDRCM sizes one compiled call (the filter, the windows and the sum, summed
+    sequentially over the present components), else :meth:`AqfResiduals.value`; the two
+    agree to rounding (tests/test_functional_cache.py).
+    """
+    problem = _as_problem(model, z)
+    fast = _one_call_aqf(problem, theta, burn_in, False)
+    if fast is not None:
+        return fast[0]
+    return aqf_residuals(problem, theta, jacobian=False, burn_in=burn_in).value()
 
 
 def aqf_value_and_gradient(model, theta, z=None, *, burn_in: int = 0) -> tuple[float, np.ndarray]:
-    """J(theta) (eq. 17) and its gradient (eq. 20-21) from the adaptive UD filter."""
-    return aqf_residuals(model, theta, z, jacobian=True, burn_in=burn_in).value_and_gradient()
+    """J(theta) (eq. 17) and its gradient (eq. 20-21) from the adaptive UD filter (one
+    compiled call for the 4dDRCM sizes, as :func:`aqf_value`)."""
+    problem = _as_problem(model, z)
+    fast = _one_call_aqf(problem, theta, burn_in, True)
+    if fast is not None:
+        return fast
+    return aqf_residuals(problem, theta, jacobian=True, burn_in=burn_in).value_and_gradient()
 
 
 class LogLikelihood(NamedTuple):
@@ -419,6 +465,11 @@ def loglikelihood(model, theta, z=None, *, gradient: bool = True) -> LogLikeliho
     A model's prior is resolved on ``z`` for the purpose "likelihood", as in :func:`aqf.identify`.
     """
     problem = _as_problem(model, z, purpose="likelihood")
+    at = _system_at(problem, theta)
+    if at.packed is not None and not uses_reference():
+        fast = _kernels.public_loglikelihood_pass(at.packed, problem.z, gradient)
+        if fast is not None:  # one compiled call, the terms of loglikelihood_from_run summed sequentially
+            return LogLikelihood(*fast)
     _, run = run_filter(problem, theta, sensitivities=gradient)
     return loglikelihood_from_run(run)
 

@@ -12,7 +12,10 @@ import time
 
 import numpy as np
 
-from ._kernels import ud_filter_fast, window_residuals
+from ._kernels import (
+    kernel_inputs, pack_observability, pack_system, public_aqf_pass, public_loglikelihood_pass, ud_filter_fast,
+    window_residuals,
+)
 from ._lockstep import OBJECTIVES, lockstep_values
 from .observability import observability_structure
 from .smoother import linear_functional_variance, ud_rts_smoother
@@ -41,6 +44,11 @@ def warmup(all_sizes: bool = False) -> float:
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))
         window_residuals(z, structure, run.g, run.dg, W, 1, system=S)
+    # the public value/gradient calls (aqf.aqf_value_and_gradient, aqf_value, loglikelihood): one call each
+    packed, observed = pack_system(kernel_inputs(S)), pack_observability(W, np.ones((2, 4, 4)))
+    for sens in (True, False):
+        public_aqf_pass(packed, observed, z, structure.rows, 1, sens)
+        public_loglikelihood_pass(packed, z, sens)
     smoothed = ud_rts_smoother(S, run, z, compiled=True)  # estimate(smooth=True): the per-day answers
     # the variance of a day's average, with the model's read-only readout weights as estimate
     # passes them (linear_functional_variance hands the kernel writeable copies: one version)

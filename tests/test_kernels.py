@@ -8,6 +8,8 @@ the same operations as the reference, only the order of some sums differs.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -283,6 +285,80 @@ class _process_wide:
 
     def __exit__(self, *exc):
         backend.set_backend("kernels")
+
+
+def _sequential_aqf(res):
+    """J and dJ of the residuals summed one term after another over the present components (t, then r)."""
+    ss, grad = 0.0, [0.0] * res.deps.shape[0]
+    for t, r in zip(*np.nonzero(np.isfinite(res.eps))):
+        e = float(res.eps[t, r])
+        ss += e * e
+        for i in range(len(grad)):
+            grad[i] += e * float(res.deps[i, t, r])
+    return ss / (2.0 * res.n_windows), np.array(grad) / res.n_windows
+
+
+def _sequential_loglikelihood(run):
+    """log L and its gradient from a filter pass, the terms of loglikelihood_from_run summed one after another."""
+    ll, grad, n_obs = 0.0, [0.0] * run.db.shape[0], 0
+    for t in np.nonzero(np.isfinite(run.b[:, 0]))[0]:
+        b, D = float(run.b[t, 0]), float(run.d_B[t, 0])
+        n_obs += 1
+        ll += functional._LOG_2PI + math.log(D) + D * b * b
+        for i in range(len(grad)):
+            db, dD = float(run.db[i, t, 0]), float(run.dd_B[i, t, 0])
+            grad[i] += dD / D + 2.0 * D * b * db + b * b * dD
+    return -0.5 * ll, -0.5 * np.array(grad), n_obs
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    log_lam=st.floats(np.log(1e-4), np.log(0.9)), log_sig=st.floats(np.log(1e-4), np.log(5.0)),
+    gaps=st.booleans(), burn_in=st.integers(0, 8), noisy=st.booleans(), prior=st.sampled_from(["paper", "auto"]),
+)
+def test_one_call_public_pass_is_the_wrappers_summed_in_order(log_lam, log_sig, gaps, burn_in, noisy, prior):
+    """aqf_value_and_gradient, aqf_value and loglikelihood of a 4dDRCM-size model run the
+    filter, windows and sums in one compiled call (aqf._kernels.public_aqf_pass): the
+    wrappers' eps, deps and innovations summed sequentially bit for bit, and the numpy
+    (BLAS) sums of AqfResiduals and loglikelihood_from_run to the rounding of the sums."""
+    model, z = _drcm4_series(11, 288, [(40, 60), (100, 102)] if gaps else [])
+    model = aqf.Drcm4(u_star=36.0, prior=prior, R="estimate" if noisy else aqf.models.drcm4.R_PAPER)
+    theta = np.exp([log_lam, log_sig] + ([np.log(0.02)] if noisy else []))
+    res = aqf.aqf_residuals(model, theta, z, burn_in=burn_in)
+    J, G = aqf.aqf_value_and_gradient(model, theta, z, burn_in=burn_in)
+    Js, Gs = _sequential_aqf(res)
+    assert J == Js and np.array_equal(G, Gs)
+    assert aqf.aqf_value(model, theta, z, burn_in=burn_in) == J
+    Jn, Gn = res.value_and_gradient()
+    e, de = res._present()
+    assert abs(J - Jn) <= RTOL_EXACT_ALGEBRA * Jn
+    assert np.all(np.abs(G - Gn) <= RTOL_EXACT_ALGEBRA * np.array([np.abs(e * d).sum() for d in de]) / res.n_windows)
+
+    ll = aqf.loglikelihood(model, theta, z)
+    problem = functional._as_problem(model, z, purpose="likelihood")
+    run = _kernels.ud_filter_fast(problem.model.system(theta), problem.z)
+    value, grad, n_obs = _sequential_loglikelihood(run)
+    assert ll.value == value and np.array_equal(ll.gradient, grad) and ll.n_obs == n_obs
+    assert aqf.loglikelihood(model, theta, z, gradient=False) == (value, None, n_obs)
+    ref = loglikelihood_from_run(run)
+    terms = np.abs(functional._LOG_2PI + np.log(run.d_B)) + run.d_B * run.b**2
+    assert abs(ll.value - ref.value) <= RTOL_EXACT_ALGEBRA * 0.5 * np.nansum(terms)
+    scale = [np.nansum(np.abs(dD / run.d_B) + np.abs(2.0 * run.d_B * run.b * db) + np.abs(run.b**2 * dD))
+             for db, dD in zip(run.db, run.dd_B)]  # fmt: skip
+    assert np.all(np.abs(ll.gradient - ref.gradient) <= RTOL_EXACT_ALGEBRA * 0.5 * np.array(scale))
+
+
+def test_the_public_calls_need_no_kernel_beyond_the_warmup():
+    aqf.warmup()
+    kernels = (_kernels._public_aqf_pass, _kernels._public_loglikelihood_pass)
+    before = [len(k.signatures) for k in kernels]
+    model, z = _drcm4_series(4, 200, [(30, 35)])
+    for m, theta in ((model, (0.01, 0.3)), (aqf.Drcm4(R="estimate"), (0.01, 0.3, 0.02))):
+        aqf.aqf_value_and_gradient(m, theta, z, burn_in=2)
+        aqf.aqf_value(m, theta, z)
+        aqf.loglikelihood(m, theta, z)
+        aqf.loglikelihood(m, theta, z, gradient=False)
+    assert [len(k.signatures) for k in kernels] == before
 
 
 _KERNEL_FUNCTIONS = ((_kernels, "ud_filter_fast"), (_kernels, "window_residuals"))
