@@ -869,8 +869,18 @@ def _public_loglikelihood_pass(packed, z, sens):
     return status, n_obs, -0.5 * ll, grad
 
 
-def _kernel_ready(z: np.ndarray) -> bool:
-    return z.dtype == np.float64 and z.ndim == 2 and z.shape[1] == 1 and z.flags.c_contiguous and z.flags.writeable
+_F64 = np.dtype(np.float64)
+
+
+def _as_kernel_series(z: np.ndarray) -> np.ndarray | None:
+    """z (N, 1) as the one type the public passes are compiled for (float64, C order,
+    writeable): a problem's own series as it is, another layout copied; None if not (N, 1)."""
+    if z.ndim != 2 or z.shape[1] != 1:
+        return None
+    flags = z.flags
+    if z.dtype is _F64 and flags.c_contiguous and flags.writeable:
+        return z
+    return np.array(z, dtype=np.float64, order="C")
 
 
 def public_aqf_pass(packed, observed, z, rows, burn_in: int, sensitivities: bool):
@@ -882,9 +892,10 @@ def public_aqf_pass(packed, observed, z, rows, burn_in: int, sensitivities: bool
     :func:`window_residuals`, so eps and deps are theirs bit for bit; J and dJ are summed
     sequentially over the present components (aqf.functional.AqfResiduals sums the same
     terms by BLAS). None where the wrappers must run instead (a failed factorisation, no
-    window present, a series the kernel does not take as it is): they raise the error.
+    window present, a series not (N, 1)): they raise the error.
     """
-    if not _kernel_ready(z):
+    z = _as_kernel_series(z)
+    if z is None:
         return None
     rows_j, rows_k, _ = _rows_arrays(rows)
     status, present, value, grad = _public_aqf_pass(packed, observed, z, rows_j, rows_k, int(burn_in), bool(sensitivities))
@@ -899,7 +910,8 @@ def public_loglikelihood_pass(packed, z, sensitivities: bool):
     The filter kernel of :func:`ud_filter_fast`; the terms of
     :func:`aqf.functional.loglikelihood_from_run` summed sequentially over the measured samples.
     """
-    if not _kernel_ready(z):
+    z = _as_kernel_series(z)
+    if z is None:
         return None
     status, n_obs, value, grad = _public_loglikelihood_pass(packed, z, bool(sensitivities))
     if status != _OK:

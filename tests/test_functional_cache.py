@@ -195,3 +195,27 @@ def test_threads_get_their_own_results(series):
     for t in threads:
         t.join()
     assert bad == []
+
+
+def test_a_theta_of_another_shape_is_checked_after_a_hit(series):
+    """A hit skips the checks of theta only for a float64 vector with the remembered bytes."""
+    model, z = MODELS["paper"], series[0]
+    want = aqf.aqf_value_and_gradient(model, THETA_TRUE, z)
+    with pytest.raises(aqf.errors.InputError):
+        aqf.aqf_value_and_gradient(model, THETA_TRUE.reshape(1, 2), z)
+    with pytest.raises(aqf.errors.InputError):
+        aqf.loglikelihood(model, np.r_[THETA_TRUE, THETA_TRUE], z)
+    assert same_bits(aqf.aqf_value_and_gradient(model, THETA_TRUE.tolist(), z), want)
+    assert same_bits(aqf.aqf_value_and_gradient(model, THETA_TRUE.astype(np.float32).astype(float), z),
+                     uncached(aqf.aqf_value_and_gradient, model, THETA_TRUE.astype(np.float32).astype(float), z))
+
+
+def test_a_problem_with_a_read_only_or_strided_series_gives_the_same_bits(series):
+    problem = aqf.prepare(MODELS["paper"], series[1])
+    want = (aqf.aqf_value_and_gradient(problem, THETA_TRUE), aqf.loglikelihood(problem, THETA_TRUE))
+    read_only = problem.z.copy()
+    read_only.setflags(write=False)
+    strided = np.repeat(problem.z, 2, axis=0)[::2]
+    for z in (read_only, strided):
+        other = problem._replace(z=z)
+        assert same_bits((aqf.aqf_value_and_gradient(other, THETA_TRUE), aqf.loglikelihood(other, THETA_TRUE)), want)
