@@ -404,7 +404,7 @@ def aqf_value(model, theta, z=None, *, burn_in: int = 0) -> float:
 
     For the 4dDRCM sizes one compiled call (the filter, the windows and the sum, summed
     sequentially over the present components), else :meth:`AqfResiduals.value`; the two
-    agree to rounding (tests/test_functional_cache.py).
+    agree to rounding of the sums (tests/test_kernels.py).
     """
     problem = _as_problem(model, z)
     fast = _one_call_aqf(problem, theta, burn_in, False)
