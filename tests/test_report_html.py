@@ -146,6 +146,7 @@ def test_cohort_report_table_plots_and_failures(config):
     assert len(re.findall(r"<tr>", html)) == 1 + 4
     assert "series too short: 12 samples" in html and "1 failed, 3 succeeded" in html
     assert f"{subjects[1]['result']['theta']['sigma']:.3g}" in html
+    assert "noise std (°C)" in html and f"{subjects[1]['result']['theta']['noise_std']:.3g}" in html
 
 
 def test_cohort_report_without_results():

@@ -23,7 +23,7 @@ def _row(subject: Mapping[str, Any], with_plot: bool) -> dict:
     result, series = subject.get("result"), subject.get("series") or {}
     row = {"job_id": subject.get("job_id", ""), "subject": series.get("subject_id") or subject.get("subject_id") or "–",
            "status": subject.get("status", ""), "lambda": _pm(None, None, 3), "sigma": _pm(None, None, 3),
-           "daily_mean": _pm(None, None, 2), "amplitude": "–",
+           "noise_std": _pm(None, None, 3), "daily_mean": _pm(None, None, 2), "amplitude": "–",
            "acrophase": "–", "warnings": [], "error": subject.get("error"), "thumbnail_png": None}
     if not result:
         return row
@@ -32,6 +32,7 @@ def _row(subject: Mapping[str, Any], with_plot: bool) -> dict:
     row.update({
         "lambda": _pm(theta.get("lambda"), se.get("lambda"), 3),
         "sigma": _pm(theta.get("sigma"), se.get("sigma"), 3),
+        "noise_std": _pm(theta.get("noise_std"), se.get("noise_std"), 3),
         "daily_mean": _pm(mean.get("value"), mean.get("std"), 2, fixed=True),
         "amplitude": fmt(circ.get("amplitude"), 2, fixed=True),
         "acrophase": circ.get("acrophase_clock") or "–",
