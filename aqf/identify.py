@@ -33,8 +33,8 @@ fallback when the scale is not identified (:func:`_scale_fallback`) and assemble
 Optimizers
 ----------
 Chosen by name from :data:`aqf.optimizers.LOCAL_OPTIMIZERS` (the names each method allows
-are :data:`aqf.options.OPTIMIZERS`): "least_squares" (AQF default, Gauss-Newton on the
-window residuals), "scoring" (MLE default, Fisher scoring: the expected information is
+are :data:`aqf.options.OPTIMIZERS`): "least_squares" (AQF default, bounded Gauss-Newton with
+Levenberg-Marquardt damping on the window residuals), "scoring" (MLE default, Fisher scoring: the expected information is
 invariant to the parameter scale and so escapes sigma ~ 0 in one step), "lbfgsb" (the
 analogue of the paper's fmincon), "gradient" (eq. 19 with G = I). A stop counts as
 converged only if the scale-free model of the objective (Gauss-Newton or Fisher)

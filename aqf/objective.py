@@ -213,9 +213,6 @@ class Objective:
     def value_and_grad_u(self, u: np.ndarray) -> tuple[float, np.ndarray]:
         return self.value(u), self.grad_u(u)
 
-    def residuals(self, u: np.ndarray) -> np.ndarray:
-        return self.evaluate(u).f
-
     def jac_u(self, u: np.ndarray) -> np.ndarray:
         ev = self.evaluate(u)
         return ev.jac_theta * ev.theta[None, :]

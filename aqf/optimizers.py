@@ -1,19 +1,24 @@
 """Local optimizers of :func:`aqf.identify` in u = log(theta), on a memoised objective.
 
 ``obj`` is an :class:`aqf.objective.Objective`: it provides ``value(u)``,
-``value_and_grad_u(u)``, ``residuals(u)`` and ``jac_u(u)`` (AQF), ``info_u(u)`` (a
-scale-free curvature model, the Fisher information) and counts ``n_evaluations``.
+``value_and_grad_u(u)``, ``curvature_u(u)`` (the scale-free model of the objective: the
+Gauss-Newton matrix J^T J of the AQF's window residuals, the Fisher information of the
+likelihood) and counts ``n_evaluations``.
 
 :data:`LOCAL_OPTIMIZERS` maps each name of :data:`aqf.options.OPTIMIZERS` to a function
 ``run(obj, u0, lo, hi, *, budget, max_evaluations, tol) -> LocalOutcome`` (``budget``:
 the passes left after the search; ``max_evaluations``: the fit's whole budget).
 
 "least_squares"
-    Bounded trust-region least squares (scipy ``least_squares``, "trf") on the stacked
-    window residuals with the Algorithm-2 Jacobian (eq. 21): Gauss-Newton, the
-    Newton-type case of eq. 19.
+    Bounded Gauss-Newton on the stacked window residuals with the Algorithm-2 Jacobian
+    (eq. 21), the Newton-type case of eq. 19, with Levenberg-Marquardt damping
+    (:func:`damped_newton` with the Gauss-Newton matrix). One full pass per trial point
+    gives its residuals and Jacobian together, and the stop is decided from the pass at
+    the current point (its Gauss-Newton decrement), so no pass is spent only to confirm
+    convergence; for 2-3 parameters its own steps cost a few numpy calls where scipy's
+    "trf" spent ~0.2 ms per iteration (docs/performance.md).
 "scoring"
-    Fisher scoring with Levenberg-Marquardt damping (:func:`fisher_scoring`).
+    Fisher scoring, the same :func:`damped_newton` with the expected information.
 "lbfgsb"
     L-BFGS-B on the value and gradient, the analogue of the paper's fmincon.
 "gradient"
@@ -25,9 +30,9 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import numpy as np
-from scipy.optimize import least_squares, minimize
+from scipy.optimize import minimize
 
-__all__ = ["DECREMENT_TOL", "LocalOutcome", "LOCAL_OPTIMIZERS", "gradient_descent", "fisher_scoring"]
+__all__ = ["DECREMENT_TOL", "LocalOutcome", "LOCAL_OPTIMIZERS", "gradient_descent", "damped_newton"]
 
 
 class LocalOutcome(NamedTuple):
@@ -73,11 +78,13 @@ def gradient_descent(obj, u0, lo, hi, max_iter: int, gtol: float, ftol: float) -
     return LocalOutcome(u, max_iter, False, f"stopped after {max_iter} iterations")
 
 
-def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOutcome:
-    """Fisher scoring with Levenberg-Marquardt damping and bounds, in log(theta).
+def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOutcome:
+    """Newton-type steps on the scale-free model with Levenberg-Marquardt damping and bounds, in log(theta).
 
-    The model of the objective is m(du) = J + g du + du^T I du / 2 (I the expected
-    information in u). A variable at a bound whose gradient pushes outward is held fixed
+    The model of the objective is m(du) = J + g du + du^T I du / 2 with I =
+    ``obj.curvature_u(u)``: the Gauss-Newton matrix (AQF, so this is bounded
+    Gauss-Newton / Levenberg-Marquardt) or the expected information (MLE, Fisher
+    scoring). A variable at a bound whose gradient pushes outward is held fixed
     (active set); the damped step is cut to the trust radius and then shortened ALONG its
     direction to stay in the box (a componentwise clip could turn it into an ascent
     direction). Converged when the Newton decrement g I^-1 g / 2 of the free variables
@@ -86,7 +93,7 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOu
     """
     u = np.clip(np.asarray(u0, dtype=float), lo, hi)
     J, g = obj.value_and_grad_u(u)
-    Iu = obj.info_u(u)
+    Iu = obj.curvature_u(u)
     radius, mu = 3.0, 0.0
     it = 0
     while obj.n_evaluations < max_evaluations:
@@ -145,7 +152,7 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOu
             return LocalOutcome(u, it, ok, "no acceptable step left" + ("" if ok else " (not stationary)"))
         u, J_old = u_new, J
         J, g = obj.value_and_grad_u(u)
-        Iu = obj.info_u(u)
+        Iu = obj.curvature_u(u)
         if rho > 0.75:
             radius = max(radius, 2.0 * np.linalg.norm(step))
             mu *= 0.3
@@ -156,16 +163,8 @@ def fisher_scoring(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOu
     return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
 
 
-def _least_squares(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
-    out = least_squares(
-        obj.residuals, u0, jac=obj.jac_u, bounds=(lo, hi), method="trf",
-        ftol=tol, xtol=tol, gtol=tol, max_nfev=budget, x_scale=1.0,
-    )  # fmt: skip
-    return LocalOutcome(out.x, int(out.nfev), bool(out.status > 0), str(out.message))
-
-
-def _scoring(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
-    return fisher_scoring(obj, u0, lo, hi, max_evaluations, tol)  # counts the search passes itself
+def _newton(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    return damped_newton(obj, u0, lo, hi, max_evaluations, tol)  # counts the search passes itself
 
 
 def _lbfgsb(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
@@ -182,8 +181,8 @@ def _gradient(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float)
 
 #: name -> run(obj, u0, lo, hi, *, budget, max_evaluations, tol) -> LocalOutcome
 LOCAL_OPTIMIZERS: dict[str, Callable[..., LocalOutcome]] = {
-    "least_squares": _least_squares,
-    "scoring": _scoring,
+    "least_squares": _newton,  # with the AQF's Gauss-Newton matrix
+    "scoring": _newton,  # with the likelihood's Fisher information
     "lbfgsb": _lbfgsb,
     "gradient": _gradient,
 }
