@@ -8,7 +8,9 @@ contract:
   MWGS array step per sample (eq. 12) and its derivative (Algorithm 2), all in one
   compiled call (``@njit(cache=True)``) with no allocation inside the time loop;
 - :func:`window_residuals` mirrors :func:`aqf.functional.window_residuals_reference`
-  (eq. 15, 18, 21).
+  (eq. 15, 18, 21);
+- :func:`staircase` mirrors :func:`aqf.observability.staircase_reference` (the test of
+  W*'s rows that :func:`aqf.observability.check_observable` applies at every theta).
 
 Which of the two runs is chosen in one place, :mod:`aqf.backend` (the kernels by
 default, the reference under ``aqf.backend.use_reference()``), read by
@@ -79,7 +81,9 @@ from numba import njit  # noqa: E402
 
 from .udfilter import UDFilterRun, ud_filter
 
-__all__ = ["ud_filter_fast", "kernel_inputs", "window_residuals", "observability_derivative", "kernel_covers"]
+__all__ = [
+    "ud_filter_fast", "kernel_inputs", "window_residuals", "observability_derivative", "kernel_covers", "staircase",
+]
 
 # Kernel status codes (anything but OK re-runs the reference, which raises the right error).
 _OK = 0
@@ -678,6 +682,64 @@ def _rows_arrays(rows):
         if len(_ROWS_CACHE) < 64:
             _ROWS_CACHE[rows] = out
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _staircase(Phi, H, rows_j, rows_k, rtol, basis, last):
+    """The orthogonal staircase of aqf.observability.staircase_reference, compiled.
+
+    Row r of W* (eq. 7) is h_j (k = 0) or Phi^T applied to the last basis vector of its
+    chain; twice classical Gram-Schmidt against the basis so far; the row is dependent
+    when its orthogonal part is not > rtol times its length. Returns (the first dependent
+    row or -1, that row's relative part).
+    """
+    n = Phi.shape[0]
+    nr = rows_j.shape[0]
+    v = np.empty(n)
+    c = np.empty(nr)
+    for r in range(nr):
+        j = rows_j[r]
+        for i in range(n):
+            if rows_k[r] == 0:
+                v[i] = H[j, i]
+            else:
+                acc = 0.0
+                for e in range(n):
+                    acc += Phi[e, i] * last[j, e]
+                v[i] = acc
+        length = 0.0
+        for i in range(n):
+            length += v[i] * v[i]
+        length = math.sqrt(length)
+        for _ in range(2):
+            for b in range(r):
+                acc = 0.0
+                for i in range(n):
+                    acc += basis[b, i] * v[i]
+                c[b] = acc
+            for i in range(n):
+                acc = 0.0
+                for b in range(r):
+                    acc += basis[b, i] * c[b]
+                v[i] -= acc
+        part = 0.0
+        for i in range(n):
+            part += v[i] * v[i]
+        part = math.sqrt(part)
+        if not part > rtol * length:
+            return r, (part / length if length > 0 else 0.0)
+        for i in range(n):
+            last[j, i] = v[i] / part
+            basis[r, i] = last[j, i]
+    return -1, 0.0
+
+
+def staircase(Phi, H, rows, rtol: float) -> tuple[int, float]:
+    """(first dependent row of W* or -1, its relative orthogonal part), by :func:`_staircase`."""
+    rows_j, rows_k, _ = _rows_arrays(rows)
+    Phi, H = _f64(Phi), _f64(H)
+    n = Phi.shape[0]
+    return _staircase(Phi, H, rows_j, rows_k, float(rtol), np.empty((rows_j.shape[0], n)), np.empty((H.shape[0], n)))
 
 
 def observability_derivative(system, structure, W) -> np.ndarray:

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _kernels
 from .errors import UnobservableError
 from .lqg import LqgSystem
 
@@ -24,6 +25,7 @@ __all__ = [
     "observability_matrix",
     "observability_matrix_derivative",
     "check_observable",
+    "staircase_reference",
     "StandardObservableForm",
     "standard_observable_form",
 ]
@@ -141,33 +143,48 @@ def check_observable(Phi: np.ndarray, H: np.ndarray, structure: ObservabilityStr
     The powers h Phi^k of W* are nearly parallel when the eigenvalues of Phi cluster (the
     K-harmonic model at small lambda: cond(W*) = 3.4e14 for K = 3, tau = 5 min, lambda =
     1e-4), so the singular values of W* cannot tell such a system from an unobservable
-    one. The orthogonal staircase (Arnoldi on Phi^T from the rows h_j, with
-    reorthogonalisation; Paige 1981, docs/method.md section 15.1) spans the same rows with
-    an orthonormal basis: each new row is Phi^T applied to the last basis vector of its
-    chain, and its part orthogonal to the basis so far, relative to its length, is the
-    step's subdiagonal. It is of the order of the eigenvalue gaps (lambda tau for x3 and
-    x4: 5e-4 at lambda = 1e-4) for an observable system and at rounding level (1e-31 at
-    lambda = 0) for an unobservable one. Only a caller that inverts W* (the standard
+    one. The orthogonal staircase (:func:`staircase_reference`, compiled as
+    :func:`aqf._kernels.staircase`) spans the same rows with an orthonormal basis, and a
+    row counts as dependent when its part orthogonal to the rows before it, relative to
+    its length, is not above 1e-13. Only a caller that inverts W* (the standard
     observable form) needs W* itself to be well conditioned.
+    """
+    r, part = _kernels.staircase(Phi, H, structure.rows, _RANK_RTOL)
+    if r >= 0:
+        j, k = structure.rows[r]
+        raise UnobservableError(
+            f"the system is not observable at this theta: row {k} of output {j} of W is dependent on the "
+            f"rows before it (relative part {part:.3g}); for the 4dDRCM this "
+            "happens at lambda = 0 or when tau is a multiple of period/2",
+            field="theta",
+        )
+
+
+def staircase_reference(Phi: np.ndarray, H: np.ndarray, structure: ObservabilityStructure) -> tuple[int, float]:
+    """The orthogonal staircase in numpy: (the first dependent row of W* or -1, its relative part).
+
+    Arnoldi on Phi^T from the rows h_j, with reorthogonalisation (Paige 1981,
+    docs/method.md section 15.1): each new row is Phi^T applied to the last basis vector
+    of its chain, and its part orthogonal to the basis so far, relative to its length,
+    is the step's subdiagonal. It is of the order of the eigenvalue gaps (lambda tau for
+    x3 and x4: 5e-4 at lambda = 1e-4) for an observable system and at rounding level
+    (1e-31 at lambda = 0) for an unobservable one. The readable form of the compiled
+    kernel (``tests/test_observability.py`` holds them equal).
     """
     n = Phi.shape[0]
     basis = np.zeros((n, 0))
     last: dict[int, np.ndarray] = {}
-    for j, k in structure.rows:
+    for r, (j, k) in enumerate(structure.rows):
         v = H[j].astype(float) if k == 0 else Phi.T @ last[j]
         length = float(np.linalg.norm(v))
         for _ in range(2):  # classical Gram-Schmidt twice: orthogonal to rounding
             v = v - basis @ (basis.T @ v)
         part = float(np.linalg.norm(v))
         if not part > _RANK_RTOL * length:
-            raise UnobservableError(
-                f"the system is not observable at this theta: row {k} of output {j} of W is dependent on the "
-                f"rows before it (relative part {part / length if length > 0 else 0.0:.3g}); for the 4dDRCM this "
-                "happens at lambda = 0 or when tau is a multiple of period/2",
-                field="theta",
-            )
+            return r, (part / length if length > 0 else 0.0)
         last[j] = v / part
         basis = np.column_stack([basis, last[j]])
+    return -1, 0.0
 
 
 class StandardObservableForm(NamedTuple):

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from ._kernels import ud_filter_fast, window_residuals
+from ._kernels import staircase, ud_filter_fast, window_residuals
 from ._lockstep import OBJECTIVES, lockstep_values
 from .observability import observability_structure
 from .smoother import linear_functional_variance, ud_rts_smoother
@@ -37,6 +37,7 @@ def warmup(all_sizes: bool = False) -> float:
     z = np.full((12, 1), 36.0)
     z[3] = np.nan
     structure = observability_structure((4,))
+    staircase(S.Phi, S.H, structure.rows, 1e-13)  # the observability check of every theta
     for sens in (True, False):
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))

@@ -20,6 +20,8 @@ import math
 import mpmath
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mpmath import mp, mpf
 
 import aqf
@@ -269,3 +271,33 @@ def test_clustered_eigenvalues_are_observable_without_forming_w():
     S4 = _drcm4_like(1.0)
     with pytest.raises(aqf.UnobservableError):
         check_observable(S4.Phi, S4.H, observability_structure((4,)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    indices=st.lists(st.integers(1, 3), min_size=1, max_size=3),
+    dependent=st.booleans(),
+)
+def test_compiled_staircase_equals_the_numpy_reference(seed, indices, dependent):
+    """aqf._kernels.staircase finds the same first dependent row as staircase_reference (or
+    none), with the same relative part to rounding; a dependent row is made by putting an
+    output's chain into an invariant subspace of Phi smaller than its index."""
+    from aqf import _kernels
+    from aqf.observability import _RANK_RTOL, staircase_reference
+
+    rng = np.random.default_rng(seed)
+    structure = observability_structure(tuple(indices))
+    n, m = sum(indices), len(indices)
+    Phi = rng.normal(size=(n, n))
+    H = rng.normal(size=(m, n))
+    if dependent:
+        j = int(rng.integers(m))
+        e = np.zeros(n)
+        e[int(rng.integers(n))] = 1.0
+        Phi[e.astype(bool), :] = 0.0  # h_j = e^T picks a zero row of Phi: h_j Phi = 0
+        H[j] = e
+    ref = staircase_reference(Phi, H, structure)
+    fast = _kernels.staircase(Phi, H, structure.rows, _RANK_RTOL)
+    assert fast[0] == ref[0]
+    assert fast[1] == pytest.approx(ref[1], abs=_RANK_RTOL)  # a dependent row's part is at rounding level
