@@ -30,13 +30,13 @@ import numpy as np
 import aqf
 from aqf import backend
 
-from . import speed
+from . import batch, speed
 from .check import Settings, best_time, fmt_t, report
 from .speed import SEED, SM_BOUNDS, THETA0, THETA_TRUE
 
 #: The suites of target lines that --check runs (benchmarks/check.py): each measures its
 #: ratios side by side in this process and returns them as Target lines.
-CHECK_SUITES = (speed.targets,)
+CHECK_SUITES = (speed.targets, batch.targets)
 
 
 
