@@ -78,14 +78,58 @@ def gradient_descent(obj, u0, lo, hi, max_iter: int, gtol: float, ftol: float) -
     return LocalOutcome(u, max_iter, False, f"stopped after {max_iter} iterations")
 
 
-def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOutcome:
+class _StructuredSecant:
+    """The part of the AQF's Hessian that Gauss-Newton leaves out, sum f_i d2f_i, by secant updates.
+
+    Gauss-Newton converges only linearly when the residuals do not vanish at the minimum
+    (the AQF's do not: the windows compare noisy measurements with predictions), about a
+    factor 5 per pass near it. The Dennis-Gay-Welsch update (NL2SOL, 1981) builds that
+    term S from the steps: with s the step, y the change of the gradient and
+    y# = (J_new - J_old)^T f_new, S is sized by min(1, |s^T y#| / |s^T S s|) and corrected
+    so that (J^T J + S) s = y. The model J^T J + S is used only while it is positive
+    definite, and forgotten when no step along it is acceptable; Gauss-Newton otherwise.
+    """
+
+    def __init__(self, obj, u: np.ndarray):
+        self.S = np.zeros((u.size, u.size))
+        self.jac = obj.jac_u(u)
+
+    def update(self, obj, u_new: np.ndarray, step: np.ndarray, dg: np.ndarray) -> None:
+        jac_new = obj.jac_u(u_new)
+        y_sharp = (jac_new - self.jac).T @ obj.evaluate(u_new).f
+        self.jac = jac_new
+        ys = float(dg @ step)
+        if not ys > 0:
+            return
+        sSs = float(step @ self.S @ step)
+        if sSs != 0.0:
+            self.S *= min(1.0, abs(float(step @ y_sharp)) / abs(sSs))
+        r = y_sharp - self.S @ step
+        self.S += (np.outer(r, dg) + np.outer(dg, r)) / ys - float(r @ step) * np.outer(dg, dg) / ys**2
+
+    def reset(self) -> bool:
+        """Forget S; whether there was one to forget."""
+        had = bool(np.any(self.S))
+        self.S[:] = 0.0
+        return had
+
+    def model(self, gauss_newton: np.ndarray) -> np.ndarray:
+        A = gauss_newton + self.S
+        try:
+            np.linalg.cholesky(A)
+        except np.linalg.LinAlgError:
+            return gauss_newton
+        return A
+
+
+def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: bool = False) -> LocalOutcome:
     """Newton-type steps on the scale-free model with Levenberg-Marquardt damping and bounds, in log(theta).
 
     The model of the objective is m(du) = J + g du + du^T I du / 2 with I =
     ``obj.curvature_u(u)``: the Gauss-Newton matrix (AQF, so this is bounded
     Gauss-Newton / Levenberg-Marquardt) or the expected information (MLE, Fisher
-    scoring). A variable at a bound whose gradient pushes outward is held fixed
-    (active set); the damped step is cut to the trust radius and then shortened ALONG its
+    scoring). A variable at a bound whose gradient, or whose component of the damped
+    step, points outward is held fixed (active set); the damped step is cut to the trust radius and then shortened ALONG its
     direction to stay in the box (a componentwise clip could turn it into an ascent
     direction). Converged when the Newton decrement g I^-1 g / 2 of the free variables
     falls below tol * (1 + |J|), or when the last accepted step changed J by less than
@@ -94,6 +138,7 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOut
     u = np.clip(np.asarray(u0, dtype=float), lo, hi)
     J, g = obj.value_and_grad_u(u)
     Iu = obj.curvature_u(u)
+    sec = _StructuredSecant(obj, u) if secant else None
     radius, mu = 3.0, 0.0
     it = 0
     while obj.n_evaluations < max_evaluations:
@@ -120,6 +165,11 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOut
             if not np.all(np.isfinite(step)):
                 step = np.zeros_like(u)
                 step[free] = -g[free]
+            blocked = ((u <= lo + 1e-12) & (step < 0)) | ((u >= hi - 1e-12) & (step > 0))
+            if blocked.any() and (free & ~blocked).any():  # the step would leave the box at once: hold those
+                free = free & ~blocked
+                A0 = Iu[np.ix_(free, free)]
+                continue
             nrm = np.linalg.norm(step)
             if nrm > radius:
                 step *= radius / nrm
@@ -147,12 +197,18 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOut
             mu = max(4.0 * mu, 1e-3)
             if obj.n_evaluations >= max_evaluations:
                 return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
+        if not accepted and sec is not None and sec.reset():
+            Iu, radius, mu = obj.curvature_u(u), 3.0, 0.0  # the secant model failed here: Gauss-Newton again
+            continue
         if not accepted:
             ok = decrement <= DECREMENT_TOL * (1.0 + abs(J))
             return LocalOutcome(u, it, ok, "no acceptable step left" + ("" if ok else " (not stationary)"))
-        u, J_old = u_new, J
+        u, J_old, g_old = u_new, J, g
         J, g = obj.value_and_grad_u(u)
         Iu = obj.curvature_u(u)
+        if sec is not None:
+            sec.update(obj, u, step, g - g_old)
+            Iu = sec.model(Iu)
         if rho > 0.75:
             radius = max(radius, 2.0 * np.linalg.norm(step))
             mu *= 0.3
@@ -163,8 +219,12 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float) -> LocalOut
     return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
 
 
-def _newton(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
-    return damped_newton(obj, u0, lo, hi, max_evaluations, tol)  # counts the search passes itself
+def _gauss_newton(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    return damped_newton(obj, u0, lo, hi, max_evaluations, tol, secant=True)  # counts the search passes itself
+
+
+def _scoring(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
+    return damped_newton(obj, u0, lo, hi, max_evaluations, tol)
 
 
 def _lbfgsb(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
@@ -181,8 +241,8 @@ def _gradient(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float)
 
 #: name -> run(obj, u0, lo, hi, *, budget, max_evaluations, tol) -> LocalOutcome
 LOCAL_OPTIMIZERS: dict[str, Callable[..., LocalOutcome]] = {
-    "least_squares": _newton,  # with the AQF's Gauss-Newton matrix
-    "scoring": _newton,  # with the likelihood's Fisher information
+    "least_squares": _gauss_newton,
+    "scoring": _scoring,
     "lbfgsb": _lbfgsb,
     "gradient": _gradient,
 }

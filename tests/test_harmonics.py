@@ -105,15 +105,16 @@ def test_three_harmonics_at_theta0(day):
     """K = 3 at tau = 5 min and lambda = 1e-4: cond(W*) = 3.4e14, yet the AQF multiplies W*
     and never inverts it (its value matches the oracle above). The search compares theta0
     with the model's candidates and fits from the best; started at theta0 without the
-    search, the AQF ends on a bound (not converged, an ``on_bound`` warning naming lambda),
-    a flagged fit rather than an error."""
+    search, the damped Gauss-Newton leaves the lambda bound (held by the active set while
+    the step points out of the box) and reaches the same fit, to the optimizer's
+    tolerance (the two paths end at different iterates of the same minimum)."""
     model = aqf.Drcm(harmonics=3)
     assert np.isfinite(aqf.aqf_value(model, THETA0, day))
     fit = aqf.identify(model, day, method="aqf", theta0=THETA0)
     assert fit.converged and not any(fit.on_bound)
     lone = aqf.identify(model, day, method="aqf", theta0=THETA0, search=None)
-    assert not lone.converged
-    assert any(w.code == "on_bound" and "lambda" in w.message for w in lone.warnings)
+    assert lone.converged and not any(lone.on_bound)
+    np.testing.assert_allclose(lone.theta, fit.theta, rtol=1e-5)
 
 
 def _two_harmonic_curve(t, phase1, a2, phase2):
