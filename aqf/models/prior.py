@@ -100,7 +100,8 @@ def auto_prior(
 
 
 def moment_theta(
-    z: np.ndarray, *, tau: float, period: float, R: float, max_lag: int = 12, harmonics: int = 1
+    z: np.ndarray, *, tau: float, period: float, R: float, max_lag: int = 12, harmonics: int = 1,
+    coef: np.ndarray | None = None,
 ) -> np.ndarray:
     """A moment estimate of theta = [lambda, sigma] from the cosinor residuals.
 
@@ -109,9 +110,11 @@ def moment_theta(
     autocovariance is c(k) = sigma^2 d^k for k >= 1. A least-squares line through
     log c(k) over the first lags with c(k) > 0 gives log sigma^2 (intercept) and log d
     (slope). Only a start for the search: no filter pass, no claim of efficiency.
+    ``coef``: the :func:`cosinor_fit` coefficients of z when the caller has them.
     """
     k = np.flatnonzero(np.isfinite(z))
-    coef, _, _ = cosinor_fit(z, tau, period, harmonics)
+    if coef is None:
+        coef, _, _ = cosinor_fit(z, tau, period, harmonics)
     e = np.full(z.shape[0], np.nan)
     e[k] = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
     e = e - np.nanmean(e)
@@ -162,8 +165,8 @@ def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, har
     {1.5e-3, 1.5e-2, 1.5e-1, 1.5} (correlation times from 55 h to 3 min at tau = 5 min),
     sigma = s0 x {1/3, 1, 3} with s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
-    theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics)
     coef, _, resid_var = cosinor_fit(z, tau, period, harmonics)
+    theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics, coef=coef)
     s0 = float(np.sqrt(max(resid_var - R, R)))
     lams = np.array([1.5e-3, 1.5e-2, 1.5e-1, 1.5]) / tau
     sigs = s0 * np.array([1.0 / 3.0, 1.0, 3.0])
