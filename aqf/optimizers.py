@@ -146,7 +146,7 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
         free = ~(((u <= lo + 1e-12) & (g > 0)) | ((u >= hi - 1e-12) & (g < 0)))
         if not free.any():
             return LocalOutcome(u, it, True, "every parameter on a bound with the gradient pointing out")
-        A0 = Iu[np.ix_(free, free)]
+        A0 = Iu if free.all() else Iu[np.ix_(free, free)]
         try:
             newton = np.linalg.lstsq(A0, g[free], rcond=1e-13)[0]
             decrement = 0.5 * float(g[free] @ newton)
@@ -157,7 +157,7 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
         accepted = False
         for _ in range(40):
             step = np.zeros_like(u)
-            A = A0 + mu * np.diag(np.diag(A0) + 1e-300)
+            A = A0 if mu == 0.0 else A0 + mu * np.diag(np.diag(A0) + 1e-300)
             try:
                 step[free] = -np.linalg.solve(A, g[free])
             except np.linalg.LinAlgError:
