@@ -208,6 +208,23 @@ def test_a_smoothed_estimate_needs_no_kernel_beyond_the_warmup():
     assert [len(k.signatures) for k in kernels] == before
 
 
+def test_a_fit_needs_no_kernel_beyond_the_warmup():
+    """identify (both methods, a gap, R known and estimated) after aqf.warmup: the filter, the
+    lockstep search and the observability check compile no further specialisation."""
+    from aqf import _lockstep
+
+    aqf.warmup()
+    kernels = (_kernels._filter_kernel_4112, _kernels._filter_kernel_411, _kernels._staircase,
+               _kernels._window_residuals, _lockstep._lanes_411)
+    before = [len(k.signatures) for k in kernels]
+    z = aqf.simulate(aqf.Drcm4(u_star=36.0), theta=(0.01, 0.3), n=288, seed=4)
+    z[100:110] = np.nan
+    for method in ("aqf", "mle"):
+        aqf.identify(aqf.Drcm4(), z, method=method)
+    aqf.identify(aqf.Drcm4(R="estimate"), z)
+    assert [len(k.signatures) for k in kernels] == before
+
+
 def test_cache_dir_fallback_when_nothing_is_writable(monkeypatch):
     """A read-only package dir and no writable user cache: the numba cache goes to the temp dir."""
     from numba.core import config
