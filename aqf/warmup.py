@@ -13,8 +13,8 @@ import time
 import numpy as np
 
 from ._kernels import (
-    kernel_inputs, pack_observability, pack_system, public_aqf_pass, public_loglikelihood_pass, ud_filter_fast,
-    window_residuals,
+    kernel_inputs, pack_observability, pack_system, public_aqf_pass, public_loglikelihood_pass, staircase,
+    ud_filter_fast, window_residuals,
 )
 from ._lockstep import OBJECTIVES, lockstep_values
 from .observability import observability_structure
@@ -40,6 +40,7 @@ def warmup(all_sizes: bool = False) -> float:
     z = np.full((12, 1), 36.0)
     z[3] = np.nan
     structure = observability_structure((4,))
+    staircase(S.Phi, S.H, structure.rows, 1e-13)  # the observability check of every theta
     for sens in (True, False):
         run = ud_filter_fast(S, z, sensitivities=sens)
         W = np.ones((4, 4))
