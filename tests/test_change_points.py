@@ -7,10 +7,13 @@ import pytest
 
 from aqf.experiments import change_points, day_jumps
 from aqf.experiments.days import DAYS, N_DAY
-from tolerances import RTOL_FILTER_VS_KF, RTOL_LOGLIK_STATSMODELS
+from tolerances import RTOL_FLAT_PRIOR_VS_GLS, RTOL_LOGLIK_STATSMODELS
 
 THETA = np.array([0.0096, 0.305])
 STEPS = (3, 5)
+#: Prior variance of a step in the filter that carries the steps as states (C^2): against
+#: the steps' GLS information (~1 / 0.08^2) it is flat to ~1e-8 relative.
+STEP_PRIOR_VAR = 1e6
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +23,10 @@ def week():
 
 
 def _with_step_states(z, theta, days):
-    """statsmodels' smoother of the 4dDRCM plus one constant state per step (exact diffuse
-    prior), observed through the time-varying design [H, x_1[t], ..., x_k[t]]."""
-    from statsmodels.tsa.statespace.initialization import Initialization
+    """statsmodels' smoother of the 4dDRCM plus one constant state per step, observed
+    through the time-varying design [H, x_1[t], ..., x_k[t]]; the steps have the nearly
+    flat prior N(0, STEP_PRIOR_VAR I) and the 4dDRCM's state at the start the prior of
+    the corrected series, x0 = x0bar(z) - x0bar(X) delta + e, e ~ N(0, Pi0(z))."""
     from statsmodels.tsa.statespace.kalman_smoother import KalmanSmoother
 
     s = day_jumps._resolved(z).system(theta)
@@ -39,11 +43,13 @@ def _with_step_states(z, theta, days):
     selection[:4] = s.Gamma
     ks["design"], ks["obs_cov"], ks["transition"] = design, s.R, transition
     ks["selection"], ks["state_cov"] = selection, s.Q
-    init = Initialization(k)
-    init.set((0, 4), "known", constant=s.x0bar, stationary_cov=s.Pi0)
-    for i in range(len(days)):
-        init.set(4 + i, "diffuse")
-    ks.initialize(init)
+    shift = np.array([day_jumps._resolved(change_points.step_regressor(d)).x0bar for d in days]).T
+    cov = np.zeros((k, k))
+    cov[:4, :4] = s.Pi0 + STEP_PRIOR_VAR * shift @ shift.T
+    cov[:4, 4:] = -STEP_PRIOR_VAR * shift
+    cov[4:, :4] = cov[:4, 4:].T
+    cov[4:, 4:] = STEP_PRIOR_VAR * np.eye(len(days))
+    ks.initialize_known(np.r_[s.x0bar, np.zeros(len(days))], cov)
     return ks.smooth()
 
 
@@ -51,21 +57,22 @@ def test_the_steps_and_day_means_are_those_of_the_steps_as_diffuse_states(week):
     fit = change_points.step_fit(week, THETA, STEPS)
     out = _with_step_states(week, THETA, STEPS)
     idx = [3] + [4 + i for i in range(len(STEPS))]
-    np.testing.assert_allclose(fit.delta, out.smoothed_state[4:, -1], rtol=RTOL_FILTER_VS_KF)
-    np.testing.assert_allclose(fit.delta_cov, out.smoothed_state_cov[4:, 4:, -1], rtol=RTOL_FILTER_VS_KF)
+    np.testing.assert_allclose(fit.delta, out.smoothed_state[4:, -1], rtol=RTOL_FLAT_PRIOR_VS_GLS)
+    np.testing.assert_allclose(fit.delta_cov, out.smoothed_state_cov[4:, 4:, -1], rtol=RTOL_FLAT_PRIOR_VS_GLS)
     for day in range(DAYS):
         g = np.r_[1.0, [1.0 if day >= d else 0.0 for d in STEPS]]
         t = day * N_DAY + N_DAY // 2  # every state is constant: any sample of the day
         cov = out.smoothed_state_cov[np.ix_(idx, idx, [t])][:, :, 0]
-        assert fit.means[day] == pytest.approx(g @ out.smoothed_state[idx, t], rel=RTOL_FILTER_VS_KF)
-        assert fit.stds[day] == pytest.approx(np.sqrt(g @ cov @ g), rel=RTOL_FILTER_VS_KF)
+        assert fit.means[day] == pytest.approx(g @ out.smoothed_state[idx, t], rel=RTOL_FLAT_PRIOR_VS_GLS)
+        assert fit.stds[day] == pytest.approx(np.sqrt(g @ cov @ g), rel=RTOL_FLAT_PRIOR_VS_GLS)
 
 
 def test_the_profile_likelihood_is_the_filters_at_the_estimated_steps(week):
     fit = change_points.step_fit(week, THETA, STEPS)
     X = np.array([change_points.step_regressor(d) for d in STEPS]).T
     system = day_jumps._resolved(week).system(THETA)
-    direct = day_jumps._smoother(week - X @ fit.delta, system, None).loglike()
+    prior = system.x0bar - np.array([day_jumps._resolved(x).x0bar for x in X.T]).T @ fit.delta
+    direct = day_jumps._smoother(week - X @ fit.delta, system, None, x0bar=prior).loglike()
     assert fit.loglike == pytest.approx(direct, rel=RTOL_LOGLIK_STATSMODELS)
 
 

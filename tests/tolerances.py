@@ -81,3 +81,8 @@ RTOL_SMOOTHER = 1e-8
 #: tests/test_illconditioned.py (1e-6, measured there <= 2.1e-8; the smoother
 #: <= 8.6e-10 at delta = 1e-8).
 ATOL_SMOOTHER_ILLCONDITIONED = 1e-6
+
+#: GLS steps (exact) vs a filter that carries the steps as states with a nearly flat prior
+#: N(0, 1e6 I) (C^2): the prior's precision 1e-6 against the steps' information ~160 C^-2
+#: leaves ~1e-8 relative, plus the filter's rounding with a 1e6 prior variance.
+RTOL_FLAT_PRIOR_VS_GLS = 1e-6

@@ -26,7 +26,8 @@ From these fits, without refitting, the ways of answering per day:
   quantiles.
 
 Per method and scenario: the per-day mean RMS against the day's u*, the coverage of the
-per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 % interval excludes 0)
+per-day 95 % intervals, the median day 3 -> 4 change (0 where no step is placed there),
+"step detected" (the day 3 -> 4 change's 95 % interval excludes 0)
 and "false step" (some day-to-day change's 95 % interval excludes 0; in the step week the
 other five midnights).
 
@@ -80,9 +81,13 @@ class StepFit:
 def step_fit(z: np.ndarray, theta: np.ndarray, days: tuple[int, ...]) -> StepFit:
     """log L of z - X delta maximised over delta (X the step regressors of ``days``), exactly.
 
-    The filter is linear, so the innovations of z - X delta are those of z (from the
-    model's prior) minus X's (filtered from a zero state) times delta, with the same
-    innovation variances F_t: delta_hat = I^-1 s with I = sum v_x v_x^T / F and
+    The prior is that of the corrected series z - X delta: the "likelihood" prior's mean
+    is the cosinor fit's, linear in the series, so it is x0bar(z) - x0bar(X) delta (its
+    covariance is z's). A prior centred on z's own mean would pull the level before the
+    step towards the week's mean and shrink the step (median estimate of the 0.3 C step
+    at its known midnight 0.245 C with it). The filter is linear, so the innovations of
+    z - X delta are those of z (from x0bar(z)) minus X's (filtered from x0bar(X)) times
+    delta, with the same innovation variances F_t: delta_hat = I^-1 s with I = sum v_x v_x^T / F and
     s = sum v_x v_z / F, and log L(delta_hat) = log L(z) + s^T I^-1 s / 2. The daily mean
     has no noise in the 4dDRCM, so its smoothed value is the filtered x4 at the last
     sample: a - b^T delta (a of z, b of X); a day's mean adds the steps in force, g_D^T
@@ -100,7 +105,8 @@ def step_fit(z: np.ndarray, theta: np.ndarray, days: tuple[int, ...]) -> StepFit
                        np.full(DAYS, math.sqrt(p44)), np.asarray(theta, dtype=float))  # fmt: skip
     vx, b = [], []
     for d in days:
-        fx = _smoother(step_regressor(d), system, None, x0bar=np.zeros(4)).filter()
+        x = step_regressor(d)
+        fx = _smoother(x, system, None, x0bar=_resolved(x).x0bar).filter()
         vx.append(fx.forecasts_error[0])
         b.append(float(fx.filtered_state[3, -1]))
     vx, b = np.array(vx), np.array(b)
@@ -182,13 +188,16 @@ def answer(weights: np.ndarray, fits: list[StepFit], truth: np.ndarray) -> dict:
     for day in range(DAYS):
         p = _mixture_cdf(weights, [f.means[day] for f in fits], [f.stds[day] for f in fits], truth[day])
         covered.append(0.025 <= p <= 0.975)
-    excludes = {}
+    excludes, change = {}, 0.0
     for d in CANDIDATES:
         ch = [_changes(f).get(d, (0.0, 0.0)) for f in fits]
         at_or_below = _mixture_cdf(weights, [c[0] for c in ch], [c[1] for c in ch], 0.0)
         below = at_or_below - sum(w for w, c in zip(weights, ch) if c[1] == 0.0 and c[0] == 0.0)
         excludes[d] = at_or_below < 0.025 or below > 0.975
-    return {"sq": float(np.sum((means - truth) ** 2)), "covered": float(np.mean(covered)), "excludes": excludes}
+        if d == 3:
+            change = float(sum(w * c[0] for w, c in zip(weights, ch)))
+    return {"sq": float(np.sum((means - truth) ** 2)), "covered": float(np.mean(covered)), "excludes": excludes,
+            "change": change}  # fmt: skip
 
 
 def scan_choice(fits: list[StepFit], threshold: float) -> int:
@@ -240,7 +249,9 @@ def _summary(results: list[dict], scenario: str) -> list[str]:
     others = [d for d in CANDIDATES if scenario == "steady" or d != 3]
     false = np.mean([any(r["excludes"][d] for d in others) for r in results])
     detected = np.mean([r["excludes"][3] for r in results]) if scenario == "step" else float("nan")
-    return [f"{rms:.4f}", f"{coverage:.2f}", "-" if scenario == "steady" else f"{detected:.2f}", f"{false:.2f}"]
+    change = np.median([r["change"] for r in results])
+    return [f"{rms:.4f}", f"{coverage:.2f}", f"{change:+.3f}", "-" if scenario == "steady" else f"{detected:.2f}",
+            f"{false:.2f}"]  # fmt: skip
 
 
 def _weeks(seeds, scenario: str, jobs: int) -> list[dict]:
@@ -264,7 +275,8 @@ def main(argv=None) -> int:
                          args.jobs)  # fmt: skip
     c_cal = float(np.quantile([max_lr(w["fits"]) for w in calibration], 1.0 - FALSE_STEP_RATE))
     weeks = {s: _weeks(seeds, s, args.jobs) for s in ("step", "steady")}
-    header = ["method", "step: per-day RMS (C)", "step: 95 % coverage", "step detected", "step: false step elsewhere",
+    header = ["method", "step: per-day RMS (C)", "step: 95 % coverage", "step: day 3->4 change (median)",
+              "step detected", "step: false step elsewhere",
               "steady: per-day RMS (C)", "steady: 95 % coverage", "steady: false step"]  # fmt: skip
     print(f"n = {args.replications} weeks per scenario; calibration: {len(calibration)} steady weeks, "
           f"95 % quantile of max LR = {c_cal:.2f}")  # fmt: skip
@@ -273,8 +285,8 @@ def main(argv=None) -> int:
         print("|" + "---|" * len(header))
     for label, kind, c in methods(c_cal):
         step = _summary([evaluate(w, kind, c) for w in weeks["step"]], "step")
-        steady = ["-"] * 4 if kind == "known" else _summary([evaluate(w, kind, c) for w in weeks["steady"]], "steady")
-        cells = [label] + step + [steady[0], steady[1], steady[3]]
+        steady = ["-"] * 5 if kind == "known" else _summary([evaluate(w, kind, c) for w in weeks["steady"]], "steady")
+        cells = [label] + step + [steady[0], steady[1], steady[4]]
         print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
     return 0
 
