@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aqf.experiments import change_points, day_jumps
-from aqf.experiments.days import DAYS, N_DAY
+from aqf.experiments.days import DAYS, N_DAY, simulate_week
 from tolerances import RTOL_FLAT_PRIOR_VS_GLS, RTOL_LOGLIK_STATSMODELS
 
 THETA = np.array([0.0096, 0.305])
@@ -18,7 +18,7 @@ STEP_PRIOR_VAR = 1e6
 
 @pytest.fixture(scope="module")
 def week():
-    z, _ = change_points.simulate_week(5, "step")
+    z, _ = simulate_week(5, "step")
     return z
 
 

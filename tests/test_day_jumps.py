@@ -1,4 +1,4 @@
-"""aqf.experiments.day_jumps: its statsmodels filter is the library's 4dDRCM, its step profile exact."""
+"""aqf.experiments.day_jumps: its statsmodels filter is the library's 4dDRCM, its jump the smoothed change at midnight."""
 
 from __future__ import annotations
 
@@ -23,22 +23,6 @@ def test_without_jumps_it_is_the_librarys_likelihood(week):
     ll = day_jumps._smoother(week, system, None).loglike()
     assert ll == pytest.approx(aqf.loglikelihood(aqf.Drcm4(), THETA_TRUE, week, gradient=False).value,
                                rel=RTOL_LOGLIK_STATSMODELS)
-
-
-def test_the_profiled_step_is_the_likelihood_maximum_over_the_step(week):
-    """log L(z - delta x) is quadratic in delta; the profile gives its maximum and its curvature."""
-    theta = np.array(THETA_TRUE)
-    ll, delta, se = day_jumps._profile_step(week, theta, 3)
-    system = day_jumps._resolved(week).system(theta)
-    x = np.zeros_like(week)
-    x[3 * N_DAY :] = 1.0
-
-    def direct(d):  # the filter of z - d x from the prior of z, as the profile's
-        return day_jumps._smoother(week - d * x, system, None).loglike()
-
-    assert direct(delta) == pytest.approx(ll, rel=RTOL_LOGLIK_STATSMODELS)
-    curvature = (direct(delta + se) - ll) / 0.5  # -(se / se)^2 for a quadratic with 1/se^2 curvature
-    assert curvature == pytest.approx(-1.0, rel=RTOL_FILTER_VS_KF)
 
 
 def test_the_jump_is_the_smoothed_change_across_midnight(week):

@@ -47,7 +47,7 @@ import numpy as np
 from scipy.stats import norm
 
 from .day_jumps import _resolved, _smoother
-from .days import DAYS, N_DAY, STEP, THETA_TRUE, U_STAR
+from .days import DAYS, N_DAY, simulate_week
 
 #: The six local midnights as the first day (0-based) of the new mean.
 CANDIDATES = tuple(range(1, DAYS))
@@ -129,18 +129,6 @@ def refit_step(z: np.ndarray, theta0: np.ndarray, days: tuple[int, ...]) -> Step
     X = np.array([step_regressor(d) for d in days]).T
     theta = aqf.identify(aqf.Drcm4(), z - X @ first.delta, method="mle").theta
     return step_fit(z, theta, days)
-
-
-def simulate_week(seed: int, scenario: str) -> tuple[np.ndarray, np.ndarray]:
-    """(z, the per-day u*) of one seeded week."""
-    import aqf
-
-    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, DAYS * N_DAY, seed=seed)
-    truth = np.full(DAYS, U_STAR)
-    if scenario == "step":
-        z[3 * N_DAY :] += STEP
-        truth[3:] += STEP
-    return z, truth
 
 
 def week_fits(seed: int, scenario: str) -> dict:

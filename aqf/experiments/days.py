@@ -31,7 +31,8 @@ DAYS = 7
 START = datetime(2026, 3, 1, tzinfo=timezone.utc)
 
 
-def run_one(seed: int, scenario: str, method: str, drift: bool) -> dict:
+def simulate_week(seed: int, scenario: str) -> tuple[np.ndarray, np.ndarray]:
+    """(z, the per-day u*) of one seeded week; "step": u* + STEP from day 4 on, else steady."""
     import aqf
 
     z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, DAYS * N_DAY, seed=seed)
@@ -39,6 +40,13 @@ def run_one(seed: int, scenario: str, method: str, drift: bool) -> dict:
     if scenario == "step":
         z[3 * N_DAY :] += STEP
         truth[3:] += STEP
+    return z, truth
+
+
+def run_one(seed: int, scenario: str, method: str, drift: bool) -> dict:
+    import aqf
+
+    z, truth = simulate_week(seed, scenario)
     model = aqf.Drcm(drift=drift)
     fit = aqf.identify(model, z, method=method)
     est = aqf.estimate(model, fit.theta, z, START, smooth=True, tau=5.0)
