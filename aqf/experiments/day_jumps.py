@@ -15,7 +15,9 @@ Kalman filter and smoother, whose process-noise covariance may vary per sample:
   disturbance at that midnight, with its smoothed variance.
 
 At most one step at one of the six midnights, chosen by a threshold or averaged over:
-:mod:`aqf.experiments.change_points`. Per-day mean: the day's average of the smoothed daily mean, against the day's u*.
+:mod:`aqf.experiments.change_points`.
+
+Per-day mean: the day's average of the smoothed daily mean, against the day's u*.
 
 Usage::
 
