@@ -33,7 +33,7 @@ other five midnights).
 
 Usage::
 
-    python -m aqf.experiments.change_points --replications 100 --calibration-replications 200 [--jobs 2] [--markdown]
+    python -m aqf.experiments.change_points --replications 400 --calibration-replications 400 [--jobs 2] [--markdown]
 """
 
 from __future__ import annotations
