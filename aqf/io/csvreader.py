@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import InputError, InputErrors
 from .artefacts import ArtefactRules
+from .cohort import build_recordings
 from .grid import DEFAULT_TOLERANCE, MAX_SLOT_RATIO, MAX_SLOTS
 from .recording import ReadOptions, ReadResult, build_recording, read_subjects
 from .source import read_text
@@ -114,25 +115,46 @@ def _values(cells: list[str], decimal_comma: bool):
     return values, [(int(i), "infinite value") for i in np.flatnonzero(np.isinf(values))]
 
 
-def _groups(subjects: list[str] | None, n: int):
-    """(subject_id, rows: a slice, or indices when a subject comes in several runs) in order of first
-    appearance; ids as written (blank: None)."""
+@dataclass(frozen=True)
+class _Groups:
+    """The subjects of a file in order of first appearance, and their rows."""
+
+    labels: list  # ids as written, stripped (blank: None)
+    rows: list  # per subject: a slice (one run of rows), or the indices when it comes in several runs
+    of_row: np.ndarray  # the subject of each row
+    order: np.ndarray | None  # the rows grouped by subject (None: the file is already grouped)
+    bounds: np.ndarray  # subject g has the rows order[bounds[g]:bounds[g + 1]]
+
+
+def _groups(subjects: list[str] | None, n: int) -> _Groups:
+    """Group the rows by subject: a run-length split of a grouped file; a file whose subjects come
+    in several runs gets their rows in input order within each subject."""
     if subjects is None:
-        return [(None, slice(0, n))], np.zeros(n, dtype=np.int64)
+        return _Groups([None], [slice(0, n)], np.zeros(n, dtype=np.int64), None, np.array([0, n]))
     runs: dict[str, list] = {}
     position = 0
     for label, run in groupby(subjects):  # runs of equal ids at C speed (files are mostly sorted)
         length = len(list(run))
-        runs.setdefault(label.strip(), []).append(np.arange(position, position + length))
+        runs.setdefault(label.strip(), []).append((position, length))
         position += length
-    group_of_row = np.empty(n, dtype=np.int64)
-    out = []
+    of_row = np.empty(n, dtype=np.int64)
+    labels, rows = [], []
     for g, (label, parts) in enumerate(runs.items()):
         # one run (a sorted file): a slice, so the columns are views, not copies
-        rows = slice(int(parts[0][0]), int(parts[0][-1]) + 1) if len(parts) == 1 else np.concatenate(parts)
-        group_of_row[rows] = g
-        out.append((label or None, rows))
-    return out, group_of_row
+        if len(parts) == 1:
+            (start, length), = parts
+            part = slice(start, start + length)
+        else:
+            part = np.concatenate([np.arange(start, start + length) for start, length in parts])
+        of_row[part] = g
+        labels.append(label or None)
+        rows.append(part)
+    bounds = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum([r.stop - r.start if isinstance(r, slice) else len(r) for r in rows], out=bounds[1:])
+    grouped = all(isinstance(r, slice) for r in rows) and all(r.start == bounds[g] for g, r in enumerate(rows))
+    order = None if grouped else np.concatenate([np.arange(r.start, r.stop) if isinstance(r, slice) else r
+                                                 for r in rows])
+    return _Groups(labels, rows, of_row, order, bounds)
 
 
 def read_csv(source, *, time_column: str = "time", value_column: str = "temperature",
@@ -190,7 +212,8 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     table = _table(read_text(source, field="csv"), time_column, value_column, subject_column)
     columns, line_numbers = table.columns, table.line_numbers
     si, ui = table.subject, table.unit
-    subjects, group_of_row = _groups(columns[si] if si is not None else None, len(line_numbers))
+    groups = _groups(columns[si] if si is not None else None, len(line_numbers))
+    group_of_row = groups.of_row
     times = parse_times(columns[table.time], time_format, timezone_name=timezone, groups=group_of_row)
     value_cells = columns[table.value]
     values, bad_values = _values(value_cells, uses_decimal_comma(value_cells, table.separator))
@@ -200,9 +223,14 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     for i, reason in bad_values:
         row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{value_column}", reason))
     unit_cells = columns[ui] if ui is not None else None
+    units = [_unit_or_none(unit_given, unit_cells, rows) for rows in groups.rows]
+    ready = _clean_subjects(groups, times, values, units, options, zone,
+                            eligible=[g not in row_problems for g in range(len(groups.rows))])
 
     def build(subject_id, part):
         g, rows = part
+        if ready[g] is not None:
+            return ready[g]
         problems = row_problems.get(g)
         if problems:
             problems.sort()
@@ -217,9 +245,25 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
             time_names=lambda i: f"line {line_numbers[rows][i]}.{time_column}",
             value_names=lambda i: f"line {line_numbers[rows][i]}.{value_column}")
 
-    parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(subjects)]
+    parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(zip(groups.labels, groups.rows))]
     recordings, errors = read_subjects(parts, build)
     return ReadResult(tuple(recordings), tuple(errors))
+
+
+def _clean_subjects(groups: _Groups, times, values: np.ndarray, units: list, options: ReadOptions, zone,
+                    eligible: list) -> list:
+    """The recordings of the subjects that read cleanly, built at once (:func:`aqf.io.cohort.build_recordings`);
+    None for each other subject."""
+    def grouped(column):
+        return column if groups.order is None else column[groups.order]
+
+    notes = [()] * len(groups.rows)
+    if times.fold is not None:
+        fold = grouped(times.fold)
+        for g in np.flatnonzero(np.logical_or.reduceat(fold != 0, groups.bounds[:-1])).tolist():
+            notes[g] = tuple(dst_notes(fold[groups.bounds[g]:groups.bounds[g + 1]], zone.key))
+    return build_recordings(groups.labels, groups.bounds, grouped(times.seconds), grouped(times.offset_minutes),
+                            grouped(values), units, options, zone=zone, notes=notes, eligible=eligible)
 
 
 @dataclass(frozen=True)
@@ -258,6 +302,14 @@ def _table(text: str, time_column: str, value_column: str, subject_column: str |
         raise InputError("empty series: the CSV has a header but no rows", field="csv")
     columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
     return _Table(separator, columns, line_numbers[1:], ti, vi, si, ui)
+
+
+def _unit_or_none(unit_given, unit_cells, rows) -> str | None:
+    """The subject's unit, or None when it has a unit problem (its error comes from :func:`_subject_unit`)."""
+    try:
+        return _subject_unit(unit_given, unit_cells, rows)
+    except InputError:
+        return None
 
 
 def _subject_unit(unit_given, unit_cells, rows) -> str:
