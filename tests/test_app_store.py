@@ -262,6 +262,57 @@ def test_a_store_from_before_leases_gets_the_columns(tmp_path):
     store.dispose()
 
 
+def test_series_values_are_stored_as_float64_bytes(app_store):
+    from sqlalchemy import select
+
+    from app.store.sql import series_t, unpack_values
+
+    s = app_store.create_series([SERIES, dict(SERIES, subject_id="S2", values=[36.1, 36.2, 36.3])])
+    assert s[0]["values"] == [36.5, None, 36.7] and s[1]["values"] == [36.1, 36.2, 36.3]
+    with app_store.engine.connect() as c:
+        payload, data = c.execute(select(series_t.c.payload, series_t.c.values_data)
+                                  .where(series_t.c.id == s[0]["id"])).one()
+    assert "values" not in payload and unpack_values(data)[[0, 2]].tolist() == [36.5, 36.7]
+    assert [app_store.get_series(r["id"])["values"] for r in s] == [[36.5, None, 36.7], [36.1, 36.2, 36.3]]
+
+
+@pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+def test_a_store_from_before_binary_series_reads_its_json_series(tmp_path, backend):
+    from datetime import datetime, timezone
+
+    from sqlalchemy import Column, DateTime, MetaData, String, Table, create_engine, insert, text
+
+    from app.store.sql import JsonType
+
+    if backend == "sqlite":
+        url, schema = f"sqlite:///{tmp_path / 'old.sqlite3'}", None
+    else:
+        reason = _pg_available()
+        if reason:
+            skip_unless_ci(reason)
+        url, schema = PG_URL, f"aqf_test_{uuid.uuid4().hex[:12]}"
+    old = Table("series", MetaData(schema=schema), Column("id", String(32), primary_key=True),
+                Column("owner", String(200)), Column("subject_id", String(200)),
+                Column("created_at", DateTime(timezone=True), nullable=False), Column("payload", JsonType))
+    eng = create_engine(url)
+    with eng.begin() as c:
+        if schema:
+            c.execute(text(f'CREATE SCHEMA "{schema}"'))
+        old.create(c)
+        c.execute(insert(old), [{"id": "a" * 32, "owner": "t", "subject_id": "S1",
+                                 "created_at": datetime.now(timezone.utc), "payload": SERIES}])
+    eng.dispose()
+    store = SqlStore(url, schema=schema)
+    try:
+        store.initialize()
+        assert store.get_series("a" * 32, owner="t")["values"] == [36.5, None, 36.7]
+        new = store.create_series([dict(SERIES, values=[36.0, None, None])], owner="t")[0]
+        assert store.get_series(new["id"], owner="t")["values"] == [36.0, None, None]
+    finally:
+        store.drop()
+        store.dispose()
+
+
 def test_list_jobs_filters_and_cursor(app_store):
     s, c = _job(app_store)
     batch_id, jobs = app_store.create_jobs([(s["id"], c["id"])] * 5, batch=True)

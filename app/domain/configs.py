@@ -292,17 +292,29 @@ def check_pair(series: dict[str, Any], config: dict[str, Any], *, series_field: 
                config_field: str = "config") -> None:
     """The checks that need both the series and the config (at submission); 422 naming the field."""
     interval = float(series["interval_minutes"])
+    need = samples_needed(config, interval=interval, config_field=config_field)
+    check_observed(series, config, need, series_field=series_field)
+
+
+def samples_needed(config: dict[str, Any], *, interval: float, config_field: str = "config") -> int:
+    """The checks of a config on series of sampling ``interval`` (tau, the period, the model and its
+    fit options): the observed samples the model needs, or a 422 naming the config's field. The
+    same for every series of that interval, so a batch checks it once per interval."""
     tau = config.get("tau")
     if tau is not None and abs(float(tau) - interval) > 1e-9 * max(1.0, interval):
         raise invalid([field_error(f"{config_field}.tau", f"tau = {tau:g} min differs from the series interval "
                                    f"{interval:g} min")])
     check_tau_shorter_than_period(interval, float(config.get("period") or 1440.0), field=f"{config_field}.period")
-    model = check_with_aqf(config, interval=interval, prefix=config_field)
+    return aqf.min_samples(check_with_aqf(config, interval=interval, prefix=config_field))
+
+
+def check_observed(series: dict[str, Any], config: dict[str, Any], need: int, *, series_field: str = "series") -> None:
+    """422 naming ``series_field.values`` when the identification window has fewer than ``need`` observed samples."""
+    interval = float(series["interval_minutes"])
     n_total = int(series["n_samples"])
     n_id = window_samples(config, interval=interval, n_total=n_total)
     window = series["values"][:n_id]
     observed = len(window) - window.count(None)  # list.count: C speed for a cohort of thousands
-    need = aqf.min_samples(model)
     if observed < need:
         where = "the identification window" if n_id < n_total else "the series"
         raise invalid([field_error(f"{series_field}.values", f"{observed} observed samples in {where}; the model "

@@ -33,6 +33,7 @@ from aqf.io.timeparse import zone_info
 
 from ..problems import ProblemError, field_error, invalid, pydantic_errors, unsupported_media_type
 from ..schemas import SUBJECT_ID_MAX_LENGTH, SeriesCreate
+from ..store.sql import values_list
 
 #: Most (field, reason) pairs one problem document lists; its detail gives the full count.
 MAX_LISTED = 50
@@ -183,9 +184,7 @@ def series_payload(recording: aqf.io.Recording) -> dict[str, Any]:
     skipped = payload["skipped"]
     payload["skipped"] = skipped[:MAX_SKIPPED_KEPT]
     payload["skipped_count"] = len(skipped)
-    values = recording.values.astype(object)
-    values[np.isnan(recording.values)] = None
-    payload["values"] = values.tolist()
+    payload["values"] = values_list(recording.values)
     counts = recording.samples_per_slot
     payload["samples_per_slot"] = None if counts is None else counts.tolist()
     return payload

@@ -16,7 +16,7 @@ from ..executor.base import Executor
 from ..problems import ProblemError, field_error, invalid, not_found, pydantic_errors, unsupported_media_type
 from ..schemas import BatchCreate, JobCreate
 from ..store.tenant import TenantStore
-from .configs import check_pair, normalize_config
+from .configs import check_observed, check_pair, normalize_config, samples_needed
 from .ingest import (JSON_FORMAT, Rejected, Upload, accepted_media_types, decode_json, format_of, normalize_json,
                      require_usable)
 
@@ -141,15 +141,27 @@ class BatchPlan:
 def pair_with_config(series_list: list[dict[str, Any]], config: dict[str, Any], *,
                      config_id: str | None = None) -> BatchPlan:
     """Every series of a multi-subject upload with one config; a subject the config cannot
-    fit (too few samples for the window, ...) is rejected with its problem, the others kept."""
+    fit (too few samples for the window, ...) is rejected with its problem, the others kept.
+    The config is checked once per sampling interval among the series, not once per subject."""
     plan = BatchPlan([])
+    needs: dict[float, int | ProblemError] = {}
     for series in series_list:
-        try:
-            check_pair(series, config, series_field="series")
-        except ProblemError as e:
-            plan.rejected.append(Rejected(series.get("subject_id"), e))
-            continue
-        plan.specs.append(JobSpec(series, config, None, config_id))
+        interval = float(series["interval_minutes"])
+        if interval not in needs:
+            try:
+                needs[interval] = samples_needed(config, interval=interval)
+            except ProblemError as e:
+                needs[interval] = e
+        problem = needs[interval] if isinstance(needs[interval], ProblemError) else None
+        if problem is None:
+            try:
+                check_observed(series, config, needs[interval], series_field="series")  # type: ignore[arg-type]
+            except ProblemError as e:
+                problem = e
+        if problem is None:
+            plan.specs.append(JobSpec(series, config, None, config_id))
+        else:
+            plan.rejected.append(Rejected(series.get("subject_id"), problem))
     return plan
 
 

@@ -56,7 +56,11 @@ series_t = Table(
     Column("owner", String(200), nullable=True, index=True),
     Column("subject_id", String(200), nullable=True),
     Column("created_at", DateTime(timezone=True), nullable=False),
-    Column("payload", JsonType, nullable=False),
+    Column("payload", JsonType, nullable=False),  # the series without its values
+    # the values (Cel, NaN missing) as little-endian float64 bytes: a JSON list of a cohort's millions
+    # of values costs seconds to write (and zlib as much again, for 24 % of the bytes of noisy
+    # readings); NULL in a series stored before, whose payload holds them
+    Column("values_data", LargeBinary, nullable=True),
 )
 configs_t = Table(
     "model_configs", metadata,
@@ -95,6 +99,8 @@ jobs_t = Table(
     Column("failure_reason", String(200), nullable=True),
     Index("ix_jobs_order", "created_at", "id"),
 )
+#: Columns of the series table added after its first version (nullable; see SqlStore.initialize).
+SERIES_COLUMNS = ("values_data",)
 LEASE_COLUMNS = ("worker_id", "lease_expires_at", "heartbeat_at", "not_before", "dispatched_at", "failure_reason")
 results_t = Table(
     "results", metadata,
@@ -212,6 +218,29 @@ def unpack_arrays(blob: bytes) -> dict[str, Any]:
     return out
 
 
+def pack_values(values: Any) -> bytes:
+    """A series' values (floats, None or NaN missing) as little-endian float64 bytes."""
+    import numpy as np
+
+    return np.asarray(values, dtype="<f8").tobytes()
+
+
+def unpack_values(data: bytes) -> Any:
+    import numpy as np
+
+    return np.frombuffer(data, dtype="<f8").astype(float)
+
+
+def values_list(values: Any) -> list[float | None]:
+    """Float values as the JSON payload holds them: a list, None where missing (NaN)."""
+    import numpy as np
+
+    out = values.tolist()
+    if np.isnan(values).any():
+        out = [None if v != v else v for v in out]  # NaN is the only value unequal to itself
+    return out
+
+
 class SqlStore(JobStore):
     def __init__(self, database_url: str, *, schema: str | None = None, echo: bool = False):
         url = make_url(database_url)
@@ -247,18 +276,23 @@ class SqlStore(JobStore):
                 c.execute(text(f'CREATE SCHEMA IF NOT EXISTS "{self.schema}"'))
         metadata.create_all(self.engine)
         self._add_lease_columns()
+        self._add_columns(series_t, SERIES_COLUMNS)
 
     def _add_lease_columns(self) -> None:
         """A store created before leases existed gets the lease columns (all nullable)."""
-        have = {c["name"] for c in inspect(self.engine).get_columns("jobs", schema=self.schema)}
-        missing = [c for c in LEASE_COLUMNS if c not in have]
+        self._add_columns(jobs_t, LEASE_COLUMNS)
+
+    def _add_columns(self, table_t: Table, names: tuple[str, ...]) -> None:
+        """The nullable columns ``names`` of ``table_t`` that a store created by earlier code lacks, added."""
+        have = {c["name"] for c in inspect(self.engine).get_columns(table_t.name, schema=self.schema)}
+        missing = [c for c in names if c not in have]
         if not missing:
             return
         with self.engine.begin() as c:
             for name in missing:
-                col = jobs_t.c[name]
+                col = table_t.c[name]
                 ddl = col.type.compile(dialect=self.engine.dialect)
-                table = f'"{self.schema}".jobs' if self.schema else "jobs"
+                table = f'"{self.schema}".{table_t.name}' if self.schema else table_t.name
                 c.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
 
     def drop(self) -> None:
@@ -282,18 +316,22 @@ class SqlStore(JobStore):
 
     # ------------------------------------------------------------------ series / configs
     def create_series(self, payloads: list[dict[str, Any]], owner: str | None = None) -> list[dict[str, Any]]:
+        """Store the series in one transaction (one multi-row insert); each payload's ``values`` go into
+        the binary column."""
         now = utcnow()
-        rows = [{"id": new_id(), "owner": owner, "subject_id": p.get("subject_id"), "created_at": now, "payload": p}
-                for p in payloads]
+        rows = [{"id": new_id(), "owner": owner, "subject_id": p.get("subject_id"), "created_at": now,
+                 "payload": {k: v for k, v in p.items() if k != "values"},
+                 "values_data": pack_values(p["values"])} for p in payloads]
         with self.engine.begin() as c:
             c.execute(insert(series_t), rows)
-        return [self._series(r) for r in rows]
+        return [dict(p, id=r["id"], owner=owner, created_at=now) for p, r in zip(payloads, rows)]
 
     @staticmethod
     def _series(r: Any) -> dict[str, Any]:
-        r = dict(r._mapping) if hasattr(r, "_mapping") else dict(r)
-        out = dict(r["payload"])
-        out.update(id=r["id"], owner=r["owner"], created_at=_aware(r["created_at"]))
+        out = dict(r.payload)
+        if r.values_data is not None:  # else a series stored with its values in the payload
+            out["values"] = values_list(unpack_values(r.values_data))
+        out.update(id=r.id, owner=r.owner, created_at=_aware(r.created_at))
         return out
 
     def get_series(self, series_id: str, owner: str | None = None) -> dict[str, Any] | None:
@@ -335,13 +373,15 @@ class SqlStore(JobStore):
                  "status": "queued", "created_at": now, "started_at": None, "finished_at": None,
                  "attempts": 0, "error": None, "worker_id": None, "lease_expires_at": None, "heartbeat_at": None,
                  "not_before": None, "dispatched_at": now, "failure_reason": None} for s, c in specs]
+        written = ("id", "owner", "batch_id", "series_id", "config_id", "status", "created_at", "attempts",
+                   "dispatched_at")  # the others are NULL: a multi-row insert of fewer parameters
         with self.engine.begin() as conn:
             if batch:
                 conn.execute(insert(batches_t), [{"id": batch_id, "owner": owner, "created_at": now,
                                                    "total": len(rows)}])
             if rows:
-                conn.execute(insert(jobs_t), rows)
-        return batch_id, [self._job(r) for r in rows]
+                conn.execute(insert(jobs_t), [{k: r[k] for k in written} for r in rows])
+        return batch_id, rows
 
     def get_job(self, job_id: str, owner: str | None = None) -> dict[str, Any] | None:
         with self.engine.connect() as c:
