@@ -40,9 +40,11 @@ def assert_same(fast, slow):
 
 
 def read_both(monkeypatch, text, **kwargs):
+    """read_csv as it is, and with neither the split on the bytes nor the cohort path."""
     fast = read_csv(text, **kwargs)
     with monkeypatch.context() as m:
         m.setattr(csvreader, "build_recordings", per_subject_only)
+        m.setattr(csvreader, "split_ascii", lambda *args: None)
         slow = read_csv(text, **kwargs)
     return fast, slow
 
@@ -76,8 +78,9 @@ def subjects(draw, fmt):
     offsets = draw(st.sampled_from([[0], [60], [-330], [60, 120]]))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     values = 36.8 + 0.3 * rng.standard_normal(len(keep))
+    odd = {}
     for kind in draw(st.lists(st.sampled_from(["missing", "missing", "high", "low", "spike", "bad", "repeat",
-                                               "swap"]), max_size=draw(st.sampled_from([0, 0, 1, 2])))):
+                                               "swap", "odd"]), max_size=draw(st.sampled_from([0, 0, 1, 2])))):
         i = int(rng.integers(len(keep)))
         if kind == "missing":
             values[i] = np.nan
@@ -93,6 +96,9 @@ def subjects(draw, fmt):
             keep[i] = keep[i - 1]
         elif kind == "swap" and i > 0:
             keep[i - 1], keep[i] = keep[i], keep[i - 1]
+        elif kind == "odd":  # cells a device may write: blanks, signs, exponents, missing markers
+            odd[i] = draw(st.sampled_from([" 36.5", "36.5 ", "+36.5", "3.65e1", "NA", "null", "36", "036.50",
+                                           "36.123456789012345", "nan", "-inf"]))
     fahrenheit = draw(st.booleans())
     rows = []
     for j, (k, v) in enumerate(zip(keep, values)):
@@ -101,6 +107,7 @@ def subjects(draw, fmt):
             t = t.replace(microsecond=0)
         offset = offsets[min(j * len(offsets) // len(keep), len(offsets) - 1)]
         cell = "" if np.isnan(v) else "abc" if np.isinf(v) else f"{(v * 1.8 + 32) if fahrenheit else v:.3f}"
+        cell = odd.get(j, cell)
         rows.append((t, offset, cell, "F" if fahrenheit else "Cel"))
     return rows
 
@@ -118,7 +125,16 @@ def cohorts(draw):
         for line in lines:
             by_subject.setdefault(line[0], []).append(line)
         lines = [by_subject[lines[i][0]].pop(0) for i in order]
-    text = "subject_id,time,temperature,unit\n" + "".join(",".join(line) + "\n" for line in lines)
+    newline = draw(st.sampled_from(["\n", "\n", "\r\n"]))
+    body = [",".join(line) for line in lines]
+    if draw(st.integers(0, 9)) == 0:
+        body.insert(draw(st.integers(0, len(body))), "")  # a blank line
+    if draw(st.integers(0, 9)) == 0:
+        body[0] = body[0].replace("P0", '"P0"')  # a quoted cell
+    separator = draw(st.sampled_from([",", ",", ";", "\t"]))
+    header = "subject_id,time,temperature,unit"
+    text = newline.join(line.replace(",", separator) for line in [header] + body)
+    text += newline if draw(st.booleans()) else ""
     options = {"time_format": fmt, "timezone": "Europe/Berlin" if fmt == "local" else draw(
                    st.sampled_from([None, None, "Europe/Berlin"])),
                "interval_minutes": draw(st.sampled_from([None, None, None, 5.0, 1.0])),

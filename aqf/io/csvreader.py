@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import InputError, InputErrors
 from .artefacts import ArtefactRules
+from .cells import ByteColumn, split_ascii
 from .cohort import build_recordings
 from .grid import DEFAULT_TOLERANCE, MAX_SLOT_RATIO, MAX_SLOTS
 from .recording import ReadOptions, ReadResult, build_recording, read_subjects
@@ -87,8 +88,18 @@ def _column(header: list[str], name: str, field: str, required: bool = True) -> 
     return None
 
 
-def _values(cells: list[str], decimal_comma: bool):
+def _values(cells, decimal_comma: bool):
     """Floats (NaN missing) and the (row, reason) of cells that are not numbers."""
+    if isinstance(cells, ByteColumn):
+        if decimal_comma:
+            return _values(cells.as_list(), decimal_comma)
+        values, read = cells.decimals()  # the usual cells, from their digits; the others as strings
+        rest = np.flatnonzero(~read)
+        if not len(rest):
+            return values, []
+        rest_values, rest_bad = _values([cells[int(i)] for i in rest], False)
+        values[rest] = rest_values
+        return values, [(int(rest[i]), reason) for i, reason in rest_bad]
     if not decimal_comma:
         try:  # the usual file: every cell a number, parsed in C
             values = np.array(cells, dtype=float)
@@ -126,17 +137,26 @@ class _Groups:
     bounds: np.ndarray  # subject g has the rows order[bounds[g]:bounds[g + 1]]
 
 
-def _groups(subjects: list[str] | None, n: int) -> _Groups:
+def _runs(subjects):
+    """(cell, first row, length) of each run of equal consecutive subject ids."""
+    if isinstance(subjects, ByteColumn):
+        return subjects.runs()
+    out, position = [], 0
+    for label, run in groupby(subjects):  # at C speed (files are mostly sorted)
+        length = len(list(run))
+        out.append((label, position, length))
+        position += length
+    return out
+
+
+def _groups(subjects, n: int) -> _Groups:
     """Group the rows by subject: a run-length split of a grouped file; a file whose subjects come
     in several runs gets their rows in input order within each subject."""
     if subjects is None:
         return _Groups([None], [slice(0, n)], np.zeros(n, dtype=np.int64), None, np.array([0, n]))
     runs: dict[str, list] = {}
-    position = 0
-    for label, run in groupby(subjects):  # runs of equal ids at C speed (files are mostly sorted)
-        length = len(list(run))
+    for label, position, length in _runs(subjects):
         runs.setdefault(label.strip(), []).append((position, length))
-        position += length
     of_row = np.empty(n, dtype=np.int64)
     labels, rows = [], []
     for g, (label, parts) in enumerate(runs.items()):
@@ -281,6 +301,15 @@ class _Table:
 
 def _table(text: str, time_column: str, value_column: str, subject_column: str | None) -> _Table:
     """Split a CSV text into columns; the header names the ones read (see the module rules)."""
+    first_break = text.find("\n")
+    first_line = (text if first_break < 0 else text[:first_break]).rstrip("\r")
+    if first_line.strip() and "\r" not in first_line:  # the usual file: split on its bytes if it can be
+        separator = detect_separator(first_line)
+        header = _header(first_line, separator)
+        columns = split_ascii(text, first_line, separator, len(header)) if len(header) >= 2 else None
+        if columns is not None:
+            return _named_columns(header, separator, columns, np.arange(2, len(columns[0]) + 2), time_column,
+                                  value_column, subject_column)
     lines = text.splitlines()
     line_numbers = np.arange(1, len(lines) + 1)
     if "" in lines or (lines and not lines[0].strip()):
@@ -290,18 +319,29 @@ def _table(text: str, time_column: str, value_column: str, subject_column: str |
     if not lines:
         raise InputError("empty CSV: no header and no rows", field="csv")
     separator = detect_separator(lines[0])
-    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([lines[0]], delimiter=separator))]
+    header = _header(lines[0], separator)
+    _named_columns(header, separator, None, None, time_column, value_column, subject_column)
+    if len(lines) == 1:
+        raise InputError("empty series: the CSV has a header but no rows", field="csv")
+    columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
+    return _named_columns(header, separator, columns, line_numbers[1:], time_column, value_column, subject_column)
+
+
+def _header(line: str, separator: str) -> list[str]:
+    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([line], delimiter=separator))]
     if len(set(header)) != len(header):
         raise InputError("malformed CSV: duplicate column names in the header", field="csv")
+    return header
+
+
+def _named_columns(header, separator, columns, line_numbers, time_column, value_column, subject_column) -> _Table:
+    """The table with the positions of the columns read (InputError naming the option of a missing one)."""
     ti = _column(header, time_column, "time_column")
     vi = _column(header, value_column, "value_column")
     si = (_column(header, subject_column, "subject_column") if subject_column is not None
           else _column(header, "subject_id", "subject_column", required=False))
     ui = _column(header, "unit", "unit", required=False)
-    if len(lines) == 1:
-        raise InputError("empty series: the CSV has a header but no rows", field="csv")
-    columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
-    return _Table(separator, columns, line_numbers[1:], ti, vi, si, ui)
+    return _Table(separator, columns, line_numbers, ti, vi, si, ui)
 
 
 def _unit_or_none(unit_given, unit_cells, rows) -> str | None:

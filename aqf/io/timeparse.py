@@ -17,6 +17,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 import numpy as np
 
 from ..errors import InputError
+from .cells import column_of
 
 __all__ = ["ParsedTimes", "parse_times", "dst_notes", "zone_info", "TIME_FORMATS"]
 
@@ -142,55 +143,48 @@ def _fields_of_group(codes: np.ndarray, template: re.Match):
     return ok, columns
 
 
-def _ascii_matrix(strings: list[str], length: int) -> np.ndarray | None:
-    """(n, length) uint8 codes of equally long strings; None if any is not ASCII."""
-    try:
-        blob = "".join(strings).encode("ascii")
-    except UnicodeEncodeError:
-        return None
-    return np.frombuffer(blob, dtype=np.uint8).reshape(len(strings), length)
-
-
-def _parse_layout(strings: list[str], pattern: re.Pattern, with_offset: bool):
+def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
     """Seconds (wall clock as if UTC, or UTC when the strings carry an offset) and offsets."""
-    n = len(strings)
+    column = column_of(strings)
+    n = len(column)
     seconds = np.full(n, np.nan)
     offsets = np.full(n, np.nan)
     bad: list[tuple[int, str]] = []
-    lengths = np.fromiter(map(len, strings), dtype=np.int64, count=n)
+    lengths = column.lengths()
     order = np.argsort(lengths, kind="stable")
     bounds = np.flatnonzero(np.diff(lengths[order])) + 1
     for group in np.split(order, bounds):
         remaining = group
         while len(remaining):
-            first = strings[remaining[0]]
+            first = column[int(remaining[0])]
             template = pattern.fullmatch(first)
-            rows = strings if len(remaining) == n else [strings[i] for i in remaining]
-            codes = _ascii_matrix(rows, len(first)) if template else None
+            codes = column.codes(remaining, len(first)) if template else None
             if codes is None:
-                _parse_one(strings, int(remaining[0]), pattern, with_offset, seconds, offsets, bad)
+                _parse_one(column, int(remaining[0]), pattern, with_offset, seconds, offsets, bad)
                 remaining = remaining[1:]
                 continue
             ok, cols = _fields_of_group(codes, template)
+            every = bool(ok.all())
+            cols = [c if c is None or every else c[ok] for c in cols]
             idx = remaining[ok]
-            y, mo, d, h, mi = (c[ok] for c in cols[:5])
-            s = cols[5][ok] if cols[5] is not None else np.zeros(len(idx), dtype=np.int64)
+            y, mo, d, h, mi = cols[:5]
+            s = cols[5] if cols[5] is not None else np.zeros(len(idx), dtype=np.int64)
             valid = _valid_date_time(y, mo, d, h, mi, s)
             if with_offset:
                 if cols[7] is not None:  # Z
                     off = np.zeros(len(idx))
                 else:
-                    oh, om = cols[9][ok], cols[10][ok]
+                    oh, om = cols[9], cols[10]
                     valid &= (oh <= 23) & (om <= 59)
-                    off = cols[8][ok] * (oh * 60 + om).astype(float)
+                    off = cols[8] * (oh * 60 + om).astype(float)
             else:
                 off = np.zeros(len(idx))
-            frac = cols[6][ok] if cols[6] is not None else 0.0
+            frac = cols[6] if cols[6] is not None else 0.0
             secs = (_days_from_civil(y, mo, d) * 86400 + h * 3600 + mi * 60 + s).astype(float) + frac
             seconds[idx[valid]] = (secs - off * 60.0)[valid]
             offsets[idx[valid]] = off[valid]
             for i in idx[~valid]:
-                bad.append((int(i), f"{strings[i]!r} is not a valid calendar date and time"))
+                bad.append((int(i), f"{column[int(i)]!r} is not a valid calendar date and time"))
             remaining = remaining[~ok]
     bad.sort()
     return seconds, offsets, bad
@@ -221,7 +215,8 @@ def _reason(text: str, pattern: re.Pattern) -> str:
     return f"{text!r} is not a local date-time (YYYY-MM-DD hh:mm[:ss])"
 
 
-def _parse_epoch(strings: list[str], scale: float):
+def _parse_epoch(cells, scale: float):
+    strings = column_of(cells).as_list()
     n = len(strings)
     try:
         values = np.array(strings, dtype=float)
