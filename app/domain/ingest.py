@@ -19,6 +19,7 @@ dst_notes, resampled_from, samples_per_slot_max, artefacts, artefact_slots, skip
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone, tzinfo
 from typing import Any, Callable, Literal
@@ -167,13 +168,16 @@ def _prefixer(prefix: str) -> Callable[[str], str]:
 
 
 # ----------------------------------------------------------------------------- recordings -> payloads
+_CONTROL = re.compile("[\x00-\x1f\x7f]")
+
+
 def _subject_problem(subject_id: str | None, field_name: str) -> ProblemError | None:
     """A subject id the store cannot keep (too long, control characters), as a 422."""
     if subject_id is None:
         return None
     if len(subject_id) > SUBJECT_ID_MAX_LENGTH:
         return invalid([field_error(field_name, f"subject id longer than {SUBJECT_ID_MAX_LENGTH} characters")])
-    if any(ord(c) < 32 or ord(c) == 127 for c in subject_id):
+    if _CONTROL.search(subject_id):
         return invalid([field_error(field_name, "subject id contains control characters")])
     return None
 

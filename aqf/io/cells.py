@@ -142,7 +142,8 @@ def split_ascii(text: str, header: str, separator: str, width: int) -> list[Byte
         raw = text.encode("ascii")
     except UnicodeEncodeError:
         return None
-    if b'"' in raw or any(b in raw for b in _OTHER_BREAKS) or raw.count(b"\r") != raw.count(b"\r\n"):
+    if b'"' in raw or any(b in raw for b in _OTHER_BREAKS) or (b"\r" in raw and
+                                                               raw.count(b"\r") != raw.count(b"\r\n")):
         return None
     buf = np.frombuffer(raw, dtype=np.uint8)
     breaks = np.flatnonzero(buf == 10)

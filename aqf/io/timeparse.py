@@ -100,8 +100,9 @@ def _fields_of_group(codes: np.ndarray, template: re.Match):
 
     ``codes`` is the (n, length) uint8 matrix of the strings. Returns (ok, columns): ``ok``
     marks the rows whose non-digit characters equal the template's and whose digit positions
-    hold digits; ``columns[g]`` is group g as integer (a fraction group as float seconds, a
-    sign group as +1/-1), None if the template lacks it.
+    hold digits; ``columns[g]`` is group g as integer (int32: the groups have at most four
+    digits; a fraction group as float seconds, a sign group as +1/-1), None if the template
+    lacks it.
     """
     length = len(template.string)
     numeric = np.zeros(length, dtype=bool)
@@ -133,10 +134,10 @@ def _fields_of_group(codes: np.ndarray, template: re.Match):
             for k, p in enumerate(range(a + 1, b)):
                 value += (codes[:, p].astype(np.float64) - 48.0) * 10.0 ** -(k + 1)
             columns.append(value)
-        elif text.isdigit():
-            value = np.zeros(len(codes), dtype=np.int64)
+        elif text.isdigit():  # at most 4 digits: int32 (half the memory traffic of int64)
+            value = np.zeros(len(codes), dtype=np.int32)
             for p in range(a, b):
-                value = value * 10 + (codes[:, p].astype(np.int64) - 48)
+                value = value * 10 + (codes[:, p].astype(np.int32) - 48)
             columns.append(value)
         else:  # Z or a sign
             columns.append(np.where(codes[:, a] == ord("-"), -1, 1))
@@ -180,7 +181,8 @@ def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
             else:
                 off = np.zeros(len(idx))
             frac = cols[6] if cols[6] is not None else 0.0
-            secs = (_days_from_civil(y, mo, d) * 86400 + h * 3600 + mi * 60 + s).astype(float) + frac
+            days = _days_from_civil(y, mo, d).astype(np.int64)
+            secs = (days * 86400 + h * 3600 + mi * 60 + s).astype(float) + frac
             seconds[idx[valid]] = (secs - off * 60.0)[valid]
             offsets[idx[valid]] = off[valid]
             for i in idx[~valid]:
