@@ -2,7 +2,9 @@
 
 :func:`build_recording` is the one path from timestamped samples of one subject to a
 :class:`Recording`, used by every reader: order and grid (or resampling), size limits,
-units, range, artefacts, daylight-saving notes.
+units, range, artefacts, daylight-saving notes. (:func:`aqf.io.cohort.build_recordings`
+applies the same rules to the subjects of a file that read cleanly, all at once, and leaves
+every other subject to it.)
 """
 
 from __future__ import annotations
