@@ -306,3 +306,31 @@ def test_old_series_records_without_a_zone_keep_working():
     res = run_job(series, parse_config_json({}))
     assert res["circadian"]["times"][0] == "2024-03-01T00:00:00+05:30"
     assert res["circadian"]["times_utc"][0] == datetime(2024, 2, 29, 18, 30, tzinfo=timezone.utc).isoformat()
+
+
+def test_a_batch_checks_its_config_once_per_interval_and_each_subject_s_samples(monkeypatch):
+    import app.domain.specs as specs
+
+    calls = []
+    original = specs.samples_needed
+
+    def counted(config, *, interval, config_field="config"):
+        calls.append(interval)
+        return original(config, interval=interval, config_field=config_field)
+
+    monkeypatch.setattr(specs, "samples_needed", counted)
+    text = csv_text({"S1": GOOD, "S2": GOOD, "S3": GOOD[:3] + [None] * (len(GOOD) - 3)})
+    text += "".join(f"S4,{(START + timedelta(minutes=10 * k)).isoformat().replace('+00:00', 'Z')},36.5\n"
+                    for k in range(144))
+    read = read_series(Upload("text/csv", text.encode(), UploadOptions(unit="Cel")), tolerance=0.1)
+    config = parse_config_json({})
+    plan = specs.pair_with_config(read.payloads, config)
+    assert sorted(calls) == [5.0, 10.0]  # once per sampling interval, not once per subject
+    assert [s.series["subject_id"] for s in plan.specs] == ["S1", "S2", "S4"]
+    (rejected,) = plan.rejected
+    assert rejected.subject_id == "S3" and rejected.problem.errors[0]["field"] == "series.values"
+    assert "3 observed samples" in rejected.problem.errors[0]["reason"]
+    with_tau = dict(config, tau=5.0)  # the config's tau fits the 5-min subjects only
+    plan = specs.pair_with_config(read.payloads, with_tau)
+    assert [r.subject_id for r in plan.rejected] == ["S3", "S4"]
+    assert plan.rejected[1].problem.errors[0]["field"] == "config.tau"
