@@ -26,6 +26,8 @@ import numpy as np
 
 from ..errors import InputError, InputErrors
 from .artefacts import ArtefactRules
+from .cells import ByteColumn, split_ascii
+from .cohort import build_recordings
 from .grid import DEFAULT_TOLERANCE, MAX_SLOT_RATIO, MAX_SLOTS
 from .recording import ReadOptions, ReadResult, build_recording, read_subjects
 from .source import read_text
@@ -86,8 +88,18 @@ def _column(header: list[str], name: str, field: str, required: bool = True) -> 
     return None
 
 
-def _values(cells: list[str], decimal_comma: bool):
+def _values(cells, decimal_comma: bool):
     """Floats (NaN missing) and the (row, reason) of cells that are not numbers."""
+    if isinstance(cells, ByteColumn):
+        if decimal_comma:
+            return _values(cells.as_list(), decimal_comma)
+        values, read = cells.decimals()  # the usual cells, from their digits; the others as strings
+        rest = np.flatnonzero(~read)
+        if not len(rest):
+            return values, []
+        rest_values, rest_bad = _values([cells[int(i)] for i in rest], False)
+        values[rest] = rest_values
+        return values, [(int(rest[i]), reason) for i, reason in rest_bad]
     if not decimal_comma:
         try:  # the usual file: every cell a number, parsed in C
             values = np.array(cells, dtype=float)
@@ -114,25 +126,55 @@ def _values(cells: list[str], decimal_comma: bool):
     return values, [(int(i), "infinite value") for i in np.flatnonzero(np.isinf(values))]
 
 
-def _groups(subjects: list[str] | None, n: int):
-    """(subject_id, rows: a slice, or indices when a subject comes in several runs) in order of first
-    appearance; ids as written (blank: None)."""
-    if subjects is None:
-        return [(None, slice(0, n))], np.zeros(n, dtype=np.int64)
-    runs: dict[str, list] = {}
-    position = 0
-    for label, run in groupby(subjects):  # runs of equal ids at C speed (files are mostly sorted)
+@dataclass(frozen=True)
+class _Groups:
+    """The subjects of a file in order of first appearance, and their rows."""
+
+    labels: list  # ids as written, stripped (blank: None)
+    rows: list  # per subject: a slice (one run of rows), or the indices when it comes in several runs
+    of_row: np.ndarray  # the subject of each row
+    order: np.ndarray | None  # the rows grouped by subject (None: the file is already grouped)
+    bounds: np.ndarray  # subject g has the rows order[bounds[g]:bounds[g + 1]]
+
+
+def _runs(subjects):
+    """(cell, first row, length) of each run of equal consecutive subject ids."""
+    if isinstance(subjects, ByteColumn):
+        return subjects.runs()
+    out, position = [], 0
+    for label, run in groupby(subjects):  # at C speed (files are mostly sorted)
         length = len(list(run))
-        runs.setdefault(label.strip(), []).append(np.arange(position, position + length))
+        out.append((label, position, length))
         position += length
-    group_of_row = np.empty(n, dtype=np.int64)
-    out = []
+    return out
+
+
+def _groups(subjects, n: int) -> _Groups:
+    """Group the rows by subject: a run-length split of a grouped file; a file whose subjects come
+    in several runs gets their rows in input order within each subject."""
+    if subjects is None:
+        return _Groups([None], [slice(0, n)], np.zeros(n, dtype=np.int64), None, np.array([0, n]))
+    runs: dict[str, list] = {}
+    for label, position, length in _runs(subjects):
+        runs.setdefault(label.strip(), []).append((position, length))
+    of_row = np.empty(n, dtype=np.int64)
+    labels, rows = [], []
     for g, (label, parts) in enumerate(runs.items()):
         # one run (a sorted file): a slice, so the columns are views, not copies
-        rows = slice(int(parts[0][0]), int(parts[0][-1]) + 1) if len(parts) == 1 else np.concatenate(parts)
-        group_of_row[rows] = g
-        out.append((label or None, rows))
-    return out, group_of_row
+        if len(parts) == 1:
+            (start, length), = parts
+            part = slice(start, start + length)
+        else:
+            part = np.concatenate([np.arange(start, start + length) for start, length in parts])
+        of_row[part] = g
+        labels.append(label or None)
+        rows.append(part)
+    bounds = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum([r.stop - r.start if isinstance(r, slice) else len(r) for r in rows], out=bounds[1:])
+    grouped = all(isinstance(r, slice) for r in rows) and all(r.start == bounds[g] for g, r in enumerate(rows))
+    order = None if grouped else np.concatenate([np.arange(r.start, r.stop) if isinstance(r, slice) else r
+                                                 for r in rows])
+    return _Groups(labels, rows, of_row, order, bounds)
 
 
 def read_csv(source, *, time_column: str = "time", value_column: str = "temperature",
@@ -190,7 +232,8 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     table = _table(read_text(source, field="csv"), time_column, value_column, subject_column)
     columns, line_numbers = table.columns, table.line_numbers
     si, ui = table.subject, table.unit
-    subjects, group_of_row = _groups(columns[si] if si is not None else None, len(line_numbers))
+    groups = _groups(columns[si] if si is not None else None, len(line_numbers))
+    group_of_row = groups.of_row
     times = parse_times(columns[table.time], time_format, timezone_name=timezone, groups=group_of_row)
     value_cells = columns[table.value]
     values, bad_values = _values(value_cells, uses_decimal_comma(value_cells, table.separator))
@@ -200,9 +243,14 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
     for i, reason in bad_values:
         row_problems.setdefault(int(group_of_row[i]), []).append((i, f"{value_column}", reason))
     unit_cells = columns[ui] if ui is not None else None
+    units = [_unit_or_none(unit_given, unit_cells, rows) for rows in groups.rows]
+    ready = _clean_subjects(groups, times, values, units, options, zone,
+                            eligible=[g not in row_problems for g in range(len(groups.rows))])
 
     def build(subject_id, part):
         g, rows = part
+        if ready[g] is not None:
+            return ready[g]
         problems = row_problems.get(g)
         if problems:
             problems.sort()
@@ -217,9 +265,25 @@ def read_csv(source, *, time_column: str = "time", value_column: str = "temperat
             time_names=lambda i: f"line {line_numbers[rows][i]}.{time_column}",
             value_names=lambda i: f"line {line_numbers[rows][i]}.{value_column}")
 
-    parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(subjects)]
+    parts = [(sid, (g, rows)) for g, (sid, rows) in enumerate(zip(groups.labels, groups.rows))]
     recordings, errors = read_subjects(parts, build)
     return ReadResult(tuple(recordings), tuple(errors))
+
+
+def _clean_subjects(groups: _Groups, times, values: np.ndarray, units: list, options: ReadOptions, zone,
+                    eligible: list) -> list:
+    """The recordings of the subjects that read cleanly, built at once (:func:`aqf.io.cohort.build_recordings`);
+    None for each other subject."""
+    def grouped(column):
+        return column if groups.order is None else column[groups.order]
+
+    notes = [()] * len(groups.rows)
+    if times.fold is not None:
+        fold = grouped(times.fold)
+        for g in np.flatnonzero(np.logical_or.reduceat(fold != 0, groups.bounds[:-1])).tolist():
+            notes[g] = tuple(dst_notes(fold[groups.bounds[g]:groups.bounds[g + 1]], zone.key))
+    return build_recordings(groups.labels, groups.bounds, grouped(times.seconds), grouped(times.offset_minutes),
+                            grouped(values), units, options, zone=zone, notes=notes, eligible=eligible)
 
 
 @dataclass(frozen=True)
@@ -237,6 +301,15 @@ class _Table:
 
 def _table(text: str, time_column: str, value_column: str, subject_column: str | None) -> _Table:
     """Split a CSV text into columns; the header names the ones read (see the module rules)."""
+    first_break = text.find("\n")
+    first_line = (text if first_break < 0 else text[:first_break]).rstrip("\r")
+    if first_line.strip() and "\r" not in first_line:  # the usual file: split on its bytes if it can be
+        separator = detect_separator(first_line)
+        header = _header(first_line, separator)
+        columns = split_ascii(text, first_line, separator, len(header)) if len(header) >= 2 else None
+        if columns is not None:
+            return _named_columns(header, separator, columns, np.arange(2, len(columns[0]) + 2), time_column,
+                                  value_column, subject_column)
     lines = text.splitlines()
     line_numbers = np.arange(1, len(lines) + 1)
     if "" in lines or (lines and not lines[0].strip()):
@@ -246,18 +319,37 @@ def _table(text: str, time_column: str, value_column: str, subject_column: str |
     if not lines:
         raise InputError("empty CSV: no header and no rows", field="csv")
     separator = detect_separator(lines[0])
-    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([lines[0]], delimiter=separator))]
+    header = _header(lines[0], separator)
+    _named_columns(header, separator, None, None, time_column, value_column, subject_column)
+    if len(lines) == 1:
+        raise InputError("empty series: the CSV has a header but no rows", field="csv")
+    columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
+    return _named_columns(header, separator, columns, line_numbers[1:], time_column, value_column, subject_column)
+
+
+def _header(line: str, separator: str) -> list[str]:
+    header = [h.strip().strip('"').strip().lower() for h in next(csv.reader([line], delimiter=separator))]
     if len(set(header)) != len(header):
         raise InputError("malformed CSV: duplicate column names in the header", field="csv")
+    return header
+
+
+def _named_columns(header, separator, columns, line_numbers, time_column, value_column, subject_column) -> _Table:
+    """The table with the positions of the columns read (InputError naming the option of a missing one)."""
     ti = _column(header, time_column, "time_column")
     vi = _column(header, value_column, "value_column")
     si = (_column(header, subject_column, "subject_column") if subject_column is not None
           else _column(header, "subject_id", "subject_column", required=False))
     ui = _column(header, "unit", "unit", required=False)
-    if len(lines) == 1:
-        raise InputError("empty series: the CSV has a header but no rows", field="csv")
-    columns = _split(lines[1:], separator, len(header), line_numbers[1:], quoted='"' in text)
-    return _Table(separator, columns, line_numbers[1:], ti, vi, si, ui)
+    return _Table(separator, columns, line_numbers, ti, vi, si, ui)
+
+
+def _unit_or_none(unit_given, unit_cells, rows) -> str | None:
+    """The subject's unit, or None when it has a unit problem (its error comes from :func:`_subject_unit`)."""
+    try:
+        return _subject_unit(unit_given, unit_cells, rows)
+    except InputError:
+        return None
 
 
 def _subject_unit(unit_given, unit_cells, rows) -> str:
