@@ -32,6 +32,14 @@ from app_helpers import (CeleryWorker, LiveServer, PrivateRedis, csv_text, postg
 
 import aqf  # noqa: E402
 
+from .cpu import CpuMeter, postgres_backends, processes_named  # noqa: E402
+
+
+#: The model config of the timed batch: the model the reference ``identify_many`` fits (the
+#: 4dDRCM with the paper's noise R = 0.125^2 fixed), so that both sides run the same fit. The
+#: service's default config estimates R too: a fit of three parameters, ~1.4x the CPU.
+BENCHMARK_CONFIG = {"noise": "fixed", "R": 0.125**2}
+
 
 def cohort(n: int, seed: int = 20260101) -> dict[str, list[float]]:
     model = aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2, u_star=36.0)
@@ -39,15 +47,23 @@ def cohort(n: int, seed: int = 20260101) -> dict[str, list[float]]:
             for i in range(n)}
 
 
-def identify_many_rate(subjects: dict[str, list[float]], n_jobs: int) -> float:
+def identify_many_rate(subjects: dict[str, list[float]], n_jobs: int) -> tuple[float, float]:
+    """Fits per second of ``aqf.identify_many`` and its CPU ms per fit (this process and its pool)."""
+    import resource
+
     import numpy as np
 
     model = aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2)
     series = [np.asarray(v) for v in subjects.values()]
     aqf.identify_many(model, series[: 2 * n_jobs], n_jobs=n_jobs)  # pool start-up and warm kernels
-    t0 = time.perf_counter()
+
+    def cpu() -> float:
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + children.ru_utime + children.ru_stime
+
+    c0, t0 = cpu(), time.perf_counter()
     aqf.identify_many(model, series, n_jobs=n_jobs)
-    return len(series) / (time.perf_counter() - t0)
+    return len(series) / (time.perf_counter() - t0), 1e3 * (cpu() - c0) / len(series)
 
 
 def run_config(tmp: Path, csv: str, n: int, *, executor: str, broker: str | None, workers: int,
@@ -80,22 +96,50 @@ def run_config(tmp: Path, csv: str, n: int, *, executor: str, broker: str | None
         api.start(timeout=120)
         for w in pool:
             w.wait_ready()
+        meter = _meter(api, pool, db, broker, redis if broker == "redis" else None)
         with api.client() as c:
             c.timeout = 600
-            cid = c.post("/v1/model-configs", json={}).json()["id"]
-            t0 = time.perf_counter()
+            cid = c.post("/v1/model-configs", json=BENCHMARK_CONFIG).json()["id"]
+            cpu0, t0 = meter.snapshot(), time.perf_counter()
             r = c.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv, headers={"content-type": "text/csv"})
             t_submit = time.perf_counter() - t0
             assert r.status_code == 202, r.text[:500]
             out = {"submit_s": t_submit}
             if submit_only:
                 return out
+            cpu1 = meter.snapshot()
             b = wait_batch(c, r.json()["id"], timeout=3600)
             elapsed = time.perf_counter() - t0
-            out.update(elapsed_s=elapsed, rate=n / elapsed, counts=b["counts"])
+            cpu2 = meter.snapshot()
+            out.update(elapsed_s=elapsed, rate=n / elapsed, counts=b["counts"],
+                       accept_cpu_s={k: round(v, 2) for k, v in CpuMeter.between(cpu0, cpu1).items() if v},
+                       cpu_ms_per_job={k: round(1e3 * v / n, 2) for k, v in CpuMeter.between(cpu1, cpu2).items()})
             if store != "sqlite":
                 out.update(store_sizes(db, n))
             return out
+
+
+def _meter(api: LiveServer, pool: list[CeleryWorker], db: str, broker: str | None,
+           redis: PrivateRedis | None) -> CpuMeter:
+    """The processes of one configuration: the API process, its pool (local executor), each
+    Celery worker's consumer and pool process, the database backends, the broker, this client.
+
+    RabbitMQ is the machine's server (``beam.smp``), shared with whatever else uses it."""
+    meter = CpuMeter()
+    meter.add_tree("API process", api.proc.pid, children=False)
+    meter.add_tree("local pool", api.proc.pid, itself=False)
+    for i, w in enumerate(pool):
+        meter.add_tree(f"celery {i} consumer", w.proc.pid, children=False)
+        meter.add_tree(f"celery {i} pool", w.proc.pid, itself=False)
+    if db.startswith("postgresql"):
+        name = db.rsplit("/", 1)[1]
+        meter.add("postgres backends", lambda: postgres_backends(name))
+    if redis is not None:
+        meter.add_tree("redis-server", redis.proc.pid)
+    if broker == "rabbitmq":
+        meter.add("rabbitmq-server", lambda: processes_named("beam.smp"))
+    meter.add_tree("benchmark client", os.getpid(), children=False)
+    return meter
 
 
 def store_sizes(db: str, subject_days: int) -> dict:
@@ -132,8 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.subjects:
             subjects = cohort(args.subjects)
             csv = csv_text(subjects)
-            ref = identify_many_rate(subjects, args.local_workers)
-            numbers["identify_many"] = ref
+            ref, ref_cpu = identify_many_rate(subjects, args.local_workers)
+            numbers["identify_many"], numbers["identify_many_cpu_ms_per_fit"] = ref, ref_cpu
+            print(f"  identify_many: {ref:.1f} fits/s, CPU {ref_cpu:.1f} ms per fit", flush=True)
             rows.append((f"identify_many, {args.local_workers} processes (identify only)", ref, None, ""))
             for executor in args.executor:
                 configs = [(st, None, args.local_workers, 0) for st in args.stores] if executor == "local" else [
@@ -146,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
                     numbers[label] = res
                     rows.append((label, res["rate"], res["submit_s"], json.dumps(res.get("bytes_per_subject_day", ""))))
                     print(f"  {label}: {res['rate']:.1f} subject-days/s (submit {res['submit_s']:.2f} s)", flush=True)
+                    print("    CPU ms per job: " + ", ".join(f"{k} {v:.1f}" for k, v in res["cpu_ms_per_job"].items())
+                          + f"; total {sum(res['cpu_ms_per_job'].values()):.1f}", flush=True)
         if args.submit_subjects:
             big = csv_text(cohort(args.submit_subjects, seed=7))
             for executor in args.executor:

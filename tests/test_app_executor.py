@@ -94,9 +94,10 @@ def test_timeout_fails_the_job(app_exec_env):
 def test_cancel_running_and_queued(app_exec_env):
     store, ex, submit = app_exec_env
     running = [submit(behavior="sleep", seconds=2.5) for _ in range(2)]
-    queued = submit()
     for r in running:
         wait_status(store, r, ("running",))
+    queued = submit()  # every worker is busy: nothing claims it
+    time.sleep(0.3)
     assert store.get_job(queued)["status"] == "queued"
     assert store.cancel_job(queued) == "queued"
     ex.cancel(queued)
@@ -119,7 +120,7 @@ def test_a_result_the_store_cannot_take_fails_the_job(app_exec_env):
 
 def test_store_outage_while_finishing_is_retried(app_exec_env, monkeypatch):
     store, ex, submit = app_exec_env
-    real = store.finish_job
+    real = store.finish_jobs
     calls = {"n": 0}
 
     def flaky(*a, **k):
@@ -128,7 +129,7 @@ def test_store_outage_while_finishing_is_retried(app_exec_env, monkeypatch):
             raise RuntimeError("database is locked")
         return real(*a, **k)
 
-    monkeypatch.setattr(store, "finish_job", flaky)
+    monkeypatch.setattr(store, "finish_jobs", flaky)
     wait_status(store, submit(), ("succeeded",))
     assert calls["n"] >= 4
 

@@ -2,7 +2,9 @@
 
 ``run_job(series, config) -> result`` takes plain data (the normalized series of
 :mod:`app.domain.ingest` and config of :mod:`app.domain.configs`) and returns the plain
-result document of :mod:`app.domain.results`.
+result document of :mod:`app.domain.results`. The workers run :func:`run_job_stored`, the
+same computation with the result made in the form the store keeps
+(:class:`~app.domain.results.StoredResult`): the per-sample arrays as arrays, no sample times.
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ import numpy as np
 
 import aqf
 from aqf.cosinor import cosinor
+from aqf.identify import _PURPOSE as FIT_PURPOSE
 
 from .configs import build_model, candidate_models, fit_options, model_arguments, window_samples
 from .ingest import series_times
-from .results import result_document
+from .results import StoredResult, result_document, stored_result_document
 
 
 def series_array(series: dict[str, Any]) -> np.ndarray:
@@ -26,8 +29,19 @@ def series_array(series: dict[str, Any]) -> np.ndarray:
 
 def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
     """Identify theta on the identification window, then estimate the states on the whole series."""
-    interval = float(series["interval_minutes"])
     start, times, times_utc = series_times(series)
+    return result_document(times=times, times_utc=times_utc, **_computed(series, config, start))
+
+
+def run_job_stored(series: dict[str, Any], config: dict[str, Any]) -> StoredResult:
+    """:func:`run_job` as the store keeps its result: ``join_result(*run_job_stored(s, c)) == run_job(s, c)``."""
+    start = series_times({**series, "values": ()})[0]  # the start only: no sample times
+    return stored_result_document(series=series, **_computed(series, config, start))
+
+
+def _computed(series: dict[str, Any], config: dict[str, Any], start: Any) -> dict[str, Any]:
+    """The fit, the estimate and the cosinor of a series: the parts of its result document."""
+    interval = float(series["interval_minutes"])
     z = series_array(series)
     n_id = window_samples(config, interval=interval, n_total=len(z))
     arguments = model_arguments(config, interval=interval)
@@ -39,12 +53,14 @@ def run_job(series: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
         model = choice.chosen.model
     else:
         model = build_model(config, interval=interval)
-    # the defaults of the parameters the config does not name, on this series (the floor of R)
-    options = fit_options(config, model.prior_for("aqf", z[:n_id]))
-    fit = aqf.identify(model, z[:n_id], **options)
+    # the model resolved on the window as identify resolves it: the defaults of the parameters
+    # the config does not name come from it (the floor of R), and identify is given it, so the
+    # prior is computed once
+    resolved = model.prior_for(FIT_PURPOSE[fit_options(config, model)["method"]], z[:n_id])
+    options = fit_options(config, resolved)
+    fit = aqf.identify(resolved, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval, tz=config.get("timezone"))
-    document = result_document(fit=fit, estimate=est, model=model, model_arguments=arguments, fit_options=options,
-                               config=config, times=times, times_utc=times_utc, start=start, zone=series.get("zone"),
-                               identification_samples=n_id, choice=choice)
-    document["cosinor"] = cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()
-    return document
+    return {"fit": fit, "estimate": est, "model": model, "model_arguments": arguments, "fit_options": options,
+            "config": config, "start": start, "zone": series.get("zone"), "identification_samples": n_id,
+            "choice": choice,
+            "cosinor": cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()}

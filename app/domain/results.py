@@ -9,7 +9,9 @@ from __future__ import annotations
 import copy
 import math
 from datetime import datetime
-from typing import Any
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
 
 import aqf
 
@@ -68,18 +70,50 @@ def clock_utc(acrophase_minutes: float | None, start: datetime) -> str | None:
     return f"{int(minutes // 60):02d}:{int(minutes % 60):02d}"
 
 
-def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, model_arguments: dict[str, Any],
-                    fit_options: dict[str, Any], config: dict[str, Any], times: list[str],
-                    identification_samples: int, start: datetime, zone: str | None = None,
-                    times_utc: list[str] | None = None, choice: aqf.Comparison | None = None) -> dict[str, Any]:
+class StoredResult(NamedTuple):
+    """A result as the store keeps it (what :func:`split_result` makes of a document): the
+    summary, without the per-sample arrays and the sample times, and the arrays by name
+    (float64, NaN for a missing value)."""
+
+    summary: dict[str, Any]
+    arrays: dict[str, Any]
+
+
+def result_document(*, times: list[str], times_utc: list[str] | None = None, **parts: Any) -> dict[str, Any]:
     """What ``GET /v1/jobs/{id}/result`` shows (``ResultPublic`` without the ids).
 
-    ``times`` are the RFC 3339 times of the samples in the series' zone ``zone`` (the offset in
-    force at each), ``times_utc`` the same in UTC, ``start`` the aware time of the first;
-    ``model_arguments`` and ``fit_options`` are what :class:`aqf.Drcm` and
-    :func:`aqf.identify` were given (``theta0`` None: the model's default); ``choice`` is the
-    comparison of ``"harmonics": "auto"``. The acrophase is a clock time in the series' zone
-    (``acrophase_clock``, counted in the offset of the start) and in UTC.
+    ``times`` are the RFC 3339 times of the samples in the series' zone ``parts["zone"]``
+    (the offset in force at each), ``times_utc`` the same in UTC; ``parts`` are the keyword
+    arguments of :func:`_document`.
+    """
+    return _document(times=times, times_utc=times_utc, n_samples=len(times), array=_nums, **parts)
+
+
+def stored_result_document(*, series: dict[str, Any], **parts: Any) -> StoredResult:
+    """The same result as :func:`result_document`, split as the store keeps it, made without
+    the sample times and the lists of numbers that :func:`split_result` would drop again:
+    ``join_result(*stored_result_document(...))`` is the document."""
+    doc = _document(times=None, times_utc=None, n_samples=len(series["values"]), array=_float64, **parts)
+    return StoredResult(*split_result(doc, series))
+
+
+def _float64(a: Any) -> Any:
+    return np.asarray(a, dtype=float)
+
+
+def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, model_arguments: dict[str, Any],
+              fit_options: dict[str, Any], config: dict[str, Any], times: list[str] | None,
+              times_utc: list[str] | None, n_samples: int, array: Callable[[Any], Any],
+              identification_samples: int, start: datetime, cosinor: dict[str, Any],
+              zone: str | None = None, choice: aqf.Comparison | None = None) -> dict[str, Any]:
+    """The result document, its per-sample arrays made by ``array`` (lists of numbers, or arrays).
+
+    ``start`` is the aware time of the first sample; ``model_arguments`` and ``fit_options``
+    are what :class:`aqf.Drcm` and :func:`aqf.identify` were given (``theta0`` None: the
+    model's default); ``cosinor`` is the cosinor fit of the series (``aqf.cosinor``, as
+    JSON); ``choice`` is the comparison of ``"harmonics": "auto"``. The acrophase is a clock
+    time in the series' zone (``acrophase_clock``, counted in the offset of the start) and in
+    UTC.
     """
     w = estimate.whiteness
     names = public_names(model)
@@ -104,7 +138,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
         "scale_calibrated": bool(fit.scale_calibrated),
         "warnings": [warning.as_dict() for warning in fit.warnings],
         "identification_samples": int(identification_samples),
-        "n_samples": len(times),
+        "n_samples": int(n_samples),
         "model": {
             "name": "drcm4" if model.harmonics == 1 and not model.drift else "drcm",
             "harmonics": int(model.harmonics),
@@ -122,24 +156,24 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
         "daily_mean": {
             "value": _num(estimate.daily_mean_final),
             "std": _num(estimate.daily_mean_final_std),
-            "track": {"times": times, "values": _nums(estimate.daily_mean), "std": _nums(estimate.daily_mean_std)},
+            "track": {"times": times, "values": array(estimate.daily_mean), "std": array(estimate.daily_mean_std)},
             "smoothed_value": _num(estimate.smoothed_daily_mean_overall),
             "smoothed_std": _num(estimate.smoothed_daily_mean_overall_std),
             "smoothed_track": None if estimate.smoothed_daily_mean is None else {
-                "times": times, "values": _nums(estimate.smoothed_daily_mean),
-                "std": _nums(estimate.smoothed_daily_mean_std)},
+                "times": times, "values": array(estimate.smoothed_daily_mean),
+                "std": array(estimate.smoothed_daily_mean_std)},
         },
         "circadian": {
             "times": times,
-            "curve": _nums(estimate.curve),
-            "predicted_curve": _nums(estimate.predicted_curve),
-            "component": _nums(estimate.circadian),
+            "curve": array(estimate.curve),
+            "predicted_curve": array(estimate.predicted_curve),
+            "component": array(estimate.circadian),
             "amplitude": _num(estimate.amplitude),
             "acrophase_clock": estimate.acrophase_clock,
             "acrophase_clock_utc": clock_utc(acrophase, start) if estimate.acrophase_clock else None,
             "acrophase_minutes": acrophase,
             "times_utc": times_utc if times_utc is not None else [],
-            "smoothed_curve": _opt_nums(estimate.smoothed_curve),
+            "smoothed_curve": None if estimate.smoothed_curve is None else array(estimate.smoothed_curve),
         },
         "diagnostics": {
             "whiteness": {
@@ -149,7 +183,7 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
                 "mean": _num(w.mean),
                 "variance": _num(w.variance),
             },
-            "standardized_innovations": _nums(estimate.standardized_innovations),
+            "standardized_innovations": array(estimate.standardized_innovations),
         },
         "days": _days(estimate.days),
         "model_choice": None if choice is None else [
@@ -157,11 +191,8 @@ def result_document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Dr
              "bic": _num(c.bic), "whiteness_p": _num(c.whiteness_p)}
             for c in choice.candidates
         ],
+        "cosinor": cosinor,
     }
-
-
-def _opt_nums(a: Any) -> list[float | None] | None:
-    return None if a is None else _nums(a)
 
 
 def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
@@ -252,13 +283,17 @@ def _copy_sections(doc: dict[str, Any], paths: set[tuple[str, ...]]) -> dict[str
     return out
 
 
-def split_result(result: dict[str, Any], series: dict[str, Any]) -> tuple[dict[str, Any], dict[str, list]]:
+def split_result(result: dict[str, Any] | StoredResult,
+                 series: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """A result document -> (summary without per-sample arrays, the arrays by name).
 
     The summary keeps everything a query needs (theta, SEs, daily mean, rhythm, warnings,
     diagnostics) and the time axis (``start``, ``interval_minutes``, ``zone``) the sample
-    times are made from. A document of another shape is kept whole.
+    times are made from. A document of another shape is kept whole; a :class:`StoredResult`
+    is split already.
     """
+    if isinstance(result, StoredResult):
+        return result
     summary = _copy_sections(result, {path for path, _ in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS} | set(TIME_FIELDS))
     arrays = {}
     try:
@@ -271,7 +306,7 @@ def split_result(result: dict[str, Any], series: dict[str, Any]) -> tuple[dict[s
         return result, {}
     for path, key in OPTIONAL_ARRAY_FIELDS:
         section = _optional_section(summary, path)
-        if section is not None and isinstance(section.get(key), list):
+        if section is not None and section.get(key) is not None:
             arrays[".".join((*path, key))] = section.pop(key)
     for path in OPTIONAL_TIME_FIELDS:
         section = _optional_section(summary, path)

@@ -36,10 +36,10 @@ import time
 from collections import deque
 from typing import Any, Callable
 
-from ..store.base import JobStore
+from ..store.base import JobStore, Outcome
 from .base import Executor, ExecutorUnavailable
-from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, compute, import_string, inputs_missing_problem,
-                     is_data_error, job_inputs, retrying, timeout_problem, unstorable_problem, warmup, with_instance, worker_identity)
+from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, import_string, is_data_error, retrying,
+                     run_claimed, timeout_problem, unstorable_problem, warmup, worker_identity)
 
 log = logging.getLogger("app.executor")
 
@@ -187,6 +187,7 @@ class _Heartbeat:
         self.current: str | None = None
         self.abandoned: str | None = None
         self.timed_out: str | None = None
+        self.held: set[str] | None = None  # the answer of the last renewal
         self.main = threading.get_ident()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="aqf-heartbeat", daemon=True)
@@ -204,6 +205,11 @@ class _Heartbeat:
             self.current = job_id
             self.started = time.monotonic()
 
+    def lost(self, job_id: str) -> bool:
+        """Whether the last renewal found ``job_id`` no longer held (canceled, or taken over)."""
+        with self.lock:
+            return self.held is not None and job_id not in self.held
+
     def _loop(self) -> None:
         tick = min(self.policy.heartbeat_seconds, max(0.5, self.timeout / 10))
         next_renewal = 0.0
@@ -220,6 +226,7 @@ class _Heartbeat:
             except Exception:  # noqa: BLE001 - the next renewal may succeed; the lease has slack
                 continue
             with self.lock:
+                self.held = held
                 if self.current is not None and self.current not in held:
                     self.abandoned, self.current = self.current, None
                     _raise_in(self.main, JobAbandoned)
@@ -246,68 +253,103 @@ _runtime: _WorkerRuntime | None = None
 
 
 def run_jobs(task_id: str, job_ids: list[str]) -> None:
-    """The task: claim the chunk, run each job still held, complete it as the lease holder."""
+    """The task: claim the chunk, run each job still held, complete them as the lease holder.
+
+    The task returns (and its message is acknowledged) only after every outcome is written.
+    """
     rt = _runtime
     assert rt is not None, "the worker runtime is set up by worker_process_init"
     worker_id = f"{rt.identity}:{task_id[:12]}"
-    claimed = retrying(lambda: rt.store.claim_jobs(job_ids, worker_id, rt.policy.lease_seconds))
-    if not claimed:
+    claims = retrying(lambda: rt.store.claim(job_ids, worker_id, rt.policy.lease_seconds))
+    if not claims:
         return
-    pending = deque(claimed)
+    pending = deque(claims)
+    completions = _Completions(rt, worker_id)
     with _Heartbeat(rt.store, worker_id, rt.policy, rt.timeout) as hb:
-        while pending:
-            job_id = pending[0]
+        while pending or completions.outcomes:
             try:
-                _run_one(rt, hb, worker_id, job_id)
+                if not pending:
+                    completions.write()
+                    continue
+                claim = pending[0]
+                if hb.lost(claim.job_id):  # canceled or taken over since the chunk was claimed
+                    pending.popleft()
+                    log.info("job %s abandoned: canceled or taken over", claim.job_id)
+                    continue
+                started = time.monotonic()
+                status, outcome = run_claimed(rt.fn, rt.store, rt.configs, claim, hb.running)
                 pending.popleft()
+                completions.add(Outcome(claim.job_id, status, **outcome), started)
             except JobTimedOut:  # delivered late, it may name the job before this one (already completed)
                 hb.running(None)
                 late, hb.timed_out = hb.timed_out, None
-                if late == job_id:
+                if pending and late == pending[0].job_id:
                     pending.popleft()
                 if late is not None:
-                    _complete(rt, worker_id, late, "failed", error=timeout_problem(late, rt.timeout))
+                    completions.add(Outcome(late, "failed", error=timeout_problem(late, rt.timeout)), 0.0)
             except JobAbandoned:
                 hb.running(None)
-                if hb.abandoned == job_id or not _still_ours(rt.store, job_id, worker_id):
-                    pending.popleft()
-                    log.info("job %s abandoned: canceled or taken over", job_id)
+                if pending and (hb.abandoned == pending[0].job_id
+                                or not _still_ours(rt.store, pending[0].job_id, worker_id)):
+                    log.info("job %s abandoned: canceled or taken over", pending.popleft().job_id)
                 hb.abandoned = None
     left = rt.store.release_leases(worker_id)  # nothing normally; a job we could not complete goes back
     if left:
         log.warning("released %d job(s) not completed by task %s", len(left), task_id)
 
 
+#: A worker writes the outcomes of its chunk in one transaction per this many jobs, or sooner
+#: when the oldest unwritten one started this long ago: a job's completion shows a fraction
+#: of a second late, and a lost worker loses at most that much finished work to a retry.
+COMPLETIONS_PER_WRITE = 16
+COMPLETION_LINGER_SECONDS = 0.25
+
+
+class _Completions:
+    """The outcomes of a task's jobs not yet written, and their writing (as the lease holder)."""
+
+    def __init__(self, rt: _WorkerRuntime, worker_id: str):
+        self.rt, self.worker_id = rt, worker_id
+        self.outcomes: list[Outcome] = []
+        self.oldest = 0.0
+
+    def add(self, outcome: Outcome, started: float) -> None:
+        """Keep ``outcome`` (of a job whose function started at monotonic time ``started``); write when due."""
+        self.oldest = started if not self.outcomes else min(self.oldest, started)
+        self.outcomes.append(outcome)
+        if len(self.outcomes) >= COMPLETIONS_PER_WRITE or time.monotonic() - self.oldest >= COMPLETION_LINGER_SECONDS:
+            self.write()
+
+    def write(self) -> None:
+        """Write every kept outcome: in one transaction, or one by one if the store refuses the lot."""
+        batch = list(self.outcomes)
+        try:
+            done = retrying(lambda: self.rt.store.finish_jobs(batch, worker_id=self.worker_id), data_errors=True)
+        except Exception as e:  # noqa: BLE001 - a result the store cannot hold (not JSON) fails only its job
+            if not is_data_error(e):
+                raise
+            done = [_complete_alone(self.rt, self.worker_id, o) for o in batch]
+        del self.outcomes[:len(batch)]  # kept until written: an interrupted write is written again
+        for o, finished in zip(batch, done):
+            if finished and self.rt.notifier is not None:
+                self.rt.notifier.notify(o.job_id)
+            log.info("job %s %s", o.job_id, o.status if finished else "finished after cancel: outcome discarded")
+
+
+def _complete_alone(rt: _WorkerRuntime, worker_id: str, o: Outcome) -> bool:
+    """Write one outcome; a result the store cannot hold fails the job instead."""
+    try:
+        return retrying(lambda: rt.store.finish_jobs([o], worker_id=worker_id)[0], data_errors=True)
+    except Exception as e:  # noqa: BLE001
+        if o.status != "succeeded" or not is_data_error(e):
+            raise
+        return retrying(lambda: rt.store.finish_job(o.job_id, "failed", worker_id=worker_id,
+                                                    error=unstorable_problem(o.job_id, type(e).__name__)))
+
+
 def _still_ours(store: JobStore, job_id: str, worker_id: str) -> bool:
     job = store.get_job(job_id)
     return job is not None and job["status"] == "running" and job["worker_id"] == worker_id
-
-
-def _run_one(rt: _WorkerRuntime, hb: _Heartbeat, worker_id: str, job_id: str) -> None:
-    job = retrying(lambda: rt.store.get_job(job_id))
-    if job is None or job["status"] != "running" or job["worker_id"] != worker_id:
-        return
-    inputs = retrying(lambda: job_inputs(rt.store, job, rt.configs))
-    if inputs is None:
-        _complete(rt, worker_id, job_id, "failed", error=inputs_missing_problem(job_id))
-        return
-    hb.running(job_id)
-    status, outcome = compute(rt.fn, *inputs)
-    hb.running(None)
-    _complete(rt, worker_id, job_id, status, **with_instance(outcome, job_id))
-
-
-def _complete(rt: _WorkerRuntime, worker_id: str, job_id: str, status: str, **kw: Any) -> None:
-    try:
-        done = retrying(lambda: rt.store.finish_job(job_id, status, worker_id=worker_id, **kw), data_errors=True)
-    except Exception as e:  # noqa: BLE001 - the result cannot be stored (not JSON): fail the job
-        if status != "succeeded" or not is_data_error(e):
-            raise
-        done = retrying(lambda: rt.store.finish_job(job_id, "failed", worker_id=worker_id,
-                                                     error=unstorable_problem(job_id, type(e).__name__)))
-    if done and rt.notifier is not None:
-        rt.notifier.notify(job_id)
-    log.info("job %s %s", job_id, status if done else "finished after cancel: outcome discarded")
 
 
 def configure_worker(app: Any, settings: Any, job_function: str = DEFAULT_JOB_FUNCTION) -> None:

@@ -32,15 +32,23 @@ from multiprocessing.connection import wait
 from typing import TYPE_CHECKING, Any
 
 from ..problems import TYPE_BASE, field_error, problem_document
-from ..store.base import JobStore
+from ..store.base import Claim, JobStore, Outcome
 from .base import Executor
 from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, is_data_error, timeout_problem, unstorable_problem,
-                     with_instance, worker_identity, worker_main)
+                     worker_identity, worker_main)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
 
 log = logging.getLogger("app.executor")
+
+#: Jobs claimed in one transaction per worker process: the claim's round trips are shared by
+#: them, and a job waits for a free process for at most a few fits (while its lease is held).
+CLAIMS_PER_WORKER = 4
+#: The writer stores the answers that arrive within this time of each other in one transaction
+#: (at most WRITE_BATCH), while other jobs run; the progress of a batch lags by at most this much.
+WRITE_LINGER_SECONDS = 0.1
+WRITE_BATCH = 64
 
 
 class _Worker:
@@ -84,6 +92,8 @@ class LocalExecutor(Executor):
             self.ctx.set_forkserver_preload(["app.executor.worker", "app.domain.jobs", "app.executor.preload"])
         self._pending: collections.deque[str] = collections.deque()
         self._queued: set[str] = set()
+        self._claimed: collections.deque[Claim] = collections.deque()  # claimed, not yet on a worker
+        self.claim_batch = CLAIMS_PER_WORKER * self.n_workers
         self._cancels: set[str] = set()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -96,6 +106,7 @@ class LocalExecutor(Executor):
         self._unwritten_lock = threading.Lock()
         self._answers: queue.Queue[tuple[str, str, dict[str, Any]] | None] = queue.Queue()  # for the writer
         self._writer: threading.Thread | None = None
+        self._writer_stopping = False
 
     # ------------------------------------------------------------------ interface
     def start(self) -> None:
@@ -239,17 +250,51 @@ class LocalExecutor(Executor):
         if job_id != w.job_id:  # an answer for a job we gave up on
             return
         w.job_id = None  # free for the next job at once: the writer thread stores this answer
-        self._answers.put((job_id, status, with_instance(outcome, job_id)))
+        self._answers.put((job_id, status, outcome))
 
     def _write_answers(self) -> None:
-        while (answer := self._answers.get()) is not None:
-            job_id, status, outcome = answer
+        """The writer thread: the answers that arrive close together are written in one transaction."""
+        while (batch := self._next_answers()) is not None:
+            outcomes = [Outcome(job_id, status, **outcome) for job_id, status, outcome in batch]
             try:
-                done = self._finish(job_id, status, **outcome)
-            except Exception:  # noqa: BLE001 - never lose the writer; the lease expires and the job is retried
-                log.exception("job %s: writing its answer failed", job_id)
-                continue
-            log.info("job %s %s", job_id, status if done else f"{status} after cancel: outcome discarded")
+                done = self.store.finish_jobs(outcomes, worker_id=self.worker_id)
+            except Exception:  # noqa: BLE001 - one at a time then: a result the store refuses fails only its job
+                done = [self._write_one(*answer) for answer in batch]
+            else:
+                for o, finished in zip(outcomes, done):
+                    if finished and self.notifier is not None:
+                        self.notifier.notify(o.job_id)
+            for o, finished in zip(outcomes, done):
+                log.info("job %s %s", o.job_id, o.status if finished else f"{o.status} after cancel: outcome discarded")
+            if self._writer_stopping:
+                return
+
+    def _next_answers(self) -> list[tuple[str, str, dict[str, Any]]] | None:
+        """The next answers to write (None: stop). While other jobs are running, their answers
+        are waited for up to :data:`WRITE_LINGER_SECONDS`, so that one transaction stores several."""
+        first = self._answers.get()
+        if first is None:
+            return None
+        batch = [first]
+        deadline = time.monotonic() + WRITE_LINGER_SECONDS
+        while len(batch) < WRITE_BATCH:
+            wait_for = deadline - time.monotonic() if any(w.job_id is not None for w in self._workers) else 0.0
+            try:
+                answer = self._answers.get(timeout=wait_for) if wait_for > 0 else self._answers.get_nowait()
+            except queue.Empty:
+                break
+            if answer is None:
+                self._writer_stopping = True
+                break
+            batch.append(answer)
+        return batch
+
+    def _write_one(self, job_id: str, status: str, outcome: dict[str, Any]) -> bool:
+        try:
+            return self._finish(job_id, status, **outcome)
+        except Exception:  # noqa: BLE001 - never lose the writer; the lease expires and the job is retried
+            log.exception("job %s: writing its answer failed", job_id)
+            return False
 
     def _on_death(self, i: int, w: _Worker) -> None:
         code = w.proc.exitcode
@@ -284,6 +329,8 @@ class LocalExecutor(Executor):
             if cancels:
                 self._pending = collections.deque(j for j in self._pending if j not in cancels)
                 self._queued -= cancels
+        if cancels:
+            self._claimed = collections.deque(c for c in self._claimed if c.job_id not in cancels)
         for job_id in cancels:
             for w in list(self._workers):
                 if w.job_id == job_id:
@@ -304,22 +351,29 @@ class LocalExecutor(Executor):
         for w in self._workers:
             if w.job_id is not None or not w.proc.is_alive():
                 continue
-            while True:
-                with self._lock:
-                    if not self._pending:
-                        return
-                    job_id = self._pending.popleft()
-                    self._queued.discard(job_id)
-                try:
-                    started = self._start_on(w, job_id)
-                except Exception:
-                    with self._lock:  # e.g. the store is briefly unavailable: keep the job, retry later
-                        if job_id not in self._queued:
-                            self._queued.add(job_id)
-                            self._pending.appendleft(job_id)
-                    raise
-                if started:
-                    break
+            claim = self._next_claim()
+            if claim is None:
+                return
+            self._start_on(w, claim)
+
+    def _next_claim(self) -> Claim | None:
+        """The next claimed job; when none is left, the next few queued ones are claimed in one transaction."""
+        while not self._claimed:
+            with self._lock:
+                if not self._pending:
+                    return None
+                ids = [self._pending.popleft() for _ in range(min(self.claim_batch, len(self._pending)))]
+                self._queued.difference_update(ids)
+            try:
+                claimed = self.store.claim(ids, self.worker_id, self.policy.lease_seconds)
+            except Exception:
+                with self._lock:  # e.g. the store is briefly unavailable: keep the jobs, retry later
+                    back = [j for j in ids if j not in self._queued]
+                    self._queued.update(back)
+                    self._pending.extendleft(reversed(back))
+                raise
+            self._claimed.extend(claimed)  # the rest is not queued any more (canceled, erased, another server's)
+        return self._claimed.popleft()
 
     def _housekeeping(self) -> None:
         """Renew our leases, stop jobs canceled elsewhere, re-queue expired leases, take up orphans."""
@@ -330,6 +384,7 @@ class LocalExecutor(Executor):
                 log.info("job %s is no longer ours (canceled or taken over): worker terminated", w.job_id)
                 w.job_id = None
                 self._replace(w)
+        self._claimed = collections.deque(c for c in self._claimed if c.job_id in held)
         requeued, failed = self.store.requeue_expired(**self.policy.retry_kwargs())
         if requeued or failed:
             log.warning("expired leases: %d job(s) re-queued, %d failed after %d attempts",
@@ -345,17 +400,15 @@ class LocalExecutor(Executor):
             self.submit(job_id)
         self.store.set_dispatched(orphans)
 
-    def _start_on(self, w: _Worker, job_id: str) -> bool:
-        if not self.store.claim_jobs([job_id], self.worker_id, self.policy.lease_seconds):
-            return False  # not queued any more (canceled, erased, taken by another server)
+    def _start_on(self, w: _Worker, claim: Claim) -> None:
+        job_id = claim.job_id
         try:
-            w.conn.send(job_id)
+            w.conn.send(tuple(claim))
         except (OSError, ValueError):
             self._finish(job_id, "failed", error=problem_document(
                 500, "could not hand the job to a worker process", type_=TYPE_BASE + "worker-crashed",
                 errors=[field_error("job", "worker unavailable")]))
-            return True
+            return
         w.job_id = job_id
         w.started = time.monotonic()
         log.info("job %s running", job_id)
-        return True

@@ -13,13 +13,13 @@ def _exercise() -> None:
     try:
         import aqf
 
-        from ..domain.jobs import run_job
+        from ..domain.jobs import run_job_stored
 
         model = aqf.Drcm4(tau=5.0, period=1440.0, R=0.125**2, u_star=36.0)
         z = aqf.simulate(model, theta=(0.01, 0.3), n=72, seed=0)
         series = {"start": "2024-01-01T00:00:00+00:00", "interval_minutes": 5.0,
                   "values": [float(v) for v in z], "n_samples": len(z)}
-        run_job(series, {})
+        run_job_stored(series, {})
     except Exception:  # warming up is an optimisation only
         pass
 

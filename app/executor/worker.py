@@ -18,8 +18,9 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..problems import TYPE_BASE, field_error, problem_document
+from ..store.base import Claim
 
-DEFAULT_JOB_FUNCTION = "app.domain.jobs:run_job"
+DEFAULT_JOB_FUNCTION = "app.domain.jobs:run_job_stored"
 
 
 @dataclass(frozen=True)
@@ -103,14 +104,30 @@ class ConfigCache:
         return config
 
 
-def job_inputs(store: Any, job: dict[str, Any],
+def job_inputs(store: Any, claim: Claim,
                configs: ConfigCache) -> tuple[dict[str, Any], dict[str, Any]] | None:
-    """The plain series payload and config of a job, or None if either is gone."""
-    series = store.get_series(job["series_id"])
-    config = configs.get(store, job["config_id"])
+    """The plain series payload and config of a claimed job, or None if either is gone."""
+    series = store.get_series(claim.series_id)
+    config = configs.get(store, claim.config_id)
     if series is None or config is None:
         return None
     return {k: v for k, v in series.items() if k not in ("id", "owner", "created_at")}, config["config"]
+
+
+def run_claimed(fn: Callable[..., Any], store: Any, configs: ConfigCache, claim: Claim,
+                running: Callable[[str | None], None] = lambda job_id: None) -> tuple[str, dict[str, Any]]:
+    """Read a claimed job's inputs (through a short store outage) and run it: :func:`compute`'s
+    answer, with the job's URL on a problem document. ``running`` is told the job's id while
+    the job function runs (None after)."""
+    inputs = retrying(lambda: job_inputs(store, claim, configs))
+    if inputs is None:
+        return "failed", {"error": inputs_missing_problem(claim.job_id)}
+    running(claim.job_id)
+    try:
+        status, outcome = compute(fn, *inputs)
+    finally:
+        running(None)
+    return status, with_instance(outcome, claim.job_id)
 
 
 def inputs_missing_problem(job_id: str) -> dict[str, Any]:
@@ -155,11 +172,12 @@ def with_instance(outcome: dict[str, Any], job_id: str) -> dict[str, Any]:
 
 
 def worker_main(conn: Any, job_function: str, store_arguments: dict[str, Any]) -> None:
-    """The local pool's worker process: claimed job ids over a pipe, answers back.
+    """The local pool's worker process: claimed jobs (:class:`~app.store.base.Claim`) over a
+    pipe, answers back.
 
     The worker reads a job's series and config from the store itself (its own connection),
-    so the dispatcher's only store work per job is the claim; the answers go back to the
-    parent, which writes them as the lease holder.
+    so the dispatcher's only store work per job is its share of a claim; the answers go back
+    to the parent, which writes them as the lease holder.
     """
     from ..store.sql import SqlStore
 
@@ -174,10 +192,10 @@ def worker_main(conn: Any, job_function: str, store_arguments: dict[str, Any]) -
             return  # the parent is gone
         if msg is None:
             return
-        job_id = msg
-        status, outcome = _run_claimed(fn, store, configs, job_id)
+        claim = Claim(*msg)
+        status, outcome = run_claimed(fn, store, configs, claim)
         try:
-            conn.send((status, job_id, outcome))
+            conn.send((status, claim.job_id, outcome))
         except (BrokenPipeError, OSError):
             return
 
@@ -197,9 +215,3 @@ def retrying(call: Callable[[], Any], attempts: int = 40, data_errors: bool = Fa
             time.sleep(0.5)
 
 
-def _run_claimed(fn: Callable[..., Any], store: Any, configs: ConfigCache, job_id: str) -> tuple[str, dict[str, Any]]:
-    job = retrying(lambda: store.get_job(job_id))
-    inputs = None if job is None else retrying(lambda: job_inputs(store, job, configs))
-    if inputs is None:
-        return "failed", {"error": inputs_missing_problem(job_id)}
-    return compute(fn, *inputs)

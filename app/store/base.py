@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, Literal, get_args
+from typing import Any, Literal, NamedTuple, get_args
 
 #: The life of a job: queued -> running -> succeeded | failed; queued or running -> canceled.
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
@@ -16,6 +16,24 @@ FINISHED_STATUSES: tuple[str, ...] = RUN_OUTCOMES + ("canceled",)
 
 class InvalidCursor(ValueError):
     """A page cursor that no page of :meth:`JobStore.list_jobs` handed out."""
+
+
+class Claim(NamedTuple):
+    """A job claimed by :meth:`JobStore.claim`, with what its worker reads to run it."""
+
+    job_id: str
+    series_id: str
+    config_id: str
+
+
+class Outcome(NamedTuple):
+    """How a run ended, as :meth:`JobStore.finish_jobs` writes it (see :meth:`JobStore.finish_job`)."""
+
+    job_id: str
+    status: str
+    result: dict[str, Any] | None = None
+    arrays: dict[str, Any] | None = None
+    error: dict[str, Any] | None = None
 
 
 class JobStore(ABC):
@@ -80,10 +98,10 @@ class JobStore(ABC):
     # A job moves through these states; every arrow is one conditional UPDATE, so two
     # processes racing for the same job can never both win:
     #
-    #   queued --claim_jobs(worker)--> running   (lease: worker_id, lease_expires_at, attempts+1;
+    #   queued --claim(worker)--> running        (lease: worker_id, lease_expires_at, attempts+1;
     #                                             only when not_before has passed)
     #   running --renew_leases(worker)--> running  (lease_expires_at pushed on; the holder only)
-    #   running --finish_job(worker)--> succeeded | failed  (the holder only; a replay by the
+    #   running --finish_jobs(worker)--> succeeded | failed  (the holder only; a replay by the
     #                                             same holder answers True and writes nothing)
     #   queued | running --cancel_job--> canceled  (one update for both)
     #   running --release_job(worker, reason)--> queued (backoff in not_before) | failed
@@ -100,12 +118,17 @@ class JobStore(ABC):
         """Keyword arguments of a store on the same database, for another process to open."""
 
     @abstractmethod
-    def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
-        """queued -> running under a lease held by ``worker_id``; the ids actually claimed.
+    def claim(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[Claim]:
+        """queued -> running under a lease held by ``worker_id``, in one transaction; the jobs
+        actually claimed (in the order of ``job_ids``) with their series and config ids.
 
         A job is claimable when it is queued and its ``not_before`` (retry backoff) has
         passed; ``attempts`` grows by one, ``started_at`` is set.
         """
+
+    def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
+        """:meth:`claim`, the ids only."""
+        return [c.job_id for c in self.claim(job_ids, worker_id, lease_seconds)]
 
     @abstractmethod
     def renew_leases(self, worker_id: str, lease_seconds: float) -> set[str]:
@@ -115,15 +138,22 @@ class JobStore(ABC):
         must stop working on it.
         """
 
-    @abstractmethod
     def finish_job(self, job_id: str, status: str, *, worker_id: str, result: dict[str, Any] | None = None,
                    arrays: dict[str, Any] | None = None, error: dict[str, Any] | None = None) -> bool:
-        """running -> succeeded/failed, with the result (summary + compact arrays) or error.
+        """running -> succeeded/failed, with the result (summary + per-sample arrays) or error.
 
         Only the lease holder ``worker_id`` can finish a job, and only while it is running;
         finishing again with the same status by the same holder is answered True without a
         second write (a retried completion whose first answer was lost). Anything else
         (canceled, expired and re-queued, another holder) is False: the outcome is discarded.
+        """
+        return self.finish_jobs([Outcome(job_id, status, result, arrays, error)], worker_id=worker_id)[0]
+
+    @abstractmethod
+    def finish_jobs(self, outcomes: list[Outcome], *, worker_id: str) -> list[bool]:
+        """:meth:`finish_job` of each outcome, all in one transaction: one answer per outcome.
+
+        An error (e.g. a result the store cannot hold) writes none of them.
         """
 
     @abstractmethod

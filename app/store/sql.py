@@ -44,7 +44,7 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
 
-from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, InvalidCursor, JobStore
+from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, Claim, InvalidCursor, JobStore, Outcome
 
 JsonType = JSON().with_variant(JSONB(), "postgresql")
 
@@ -367,19 +367,22 @@ class SqlStore(JobStore):
             nxt = _encode_cursor(rows[-1]["created_at"], rows[-1]["id"])
         return rows, nxt
 
-    def claim_jobs(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[str]:
+    def claim(self, job_ids: list[str], worker_id: str, lease_seconds: float) -> list[Claim]:
         if not job_ids:
             return []
         now = utcnow()
         due = or_(jobs_t.c.not_before.is_(None), jobs_t.c.not_before <= now)
+        claimed: dict[str, Claim] = {}
         with self.engine.begin() as c:
-            r = c.execute(update(jobs_t).where(jobs_t.c.id.in_(job_ids), jobs_t.c.status == "queued", due)
-                          .values(status="running", started_at=now, attempts=jobs_t.c.attempts + 1,
-                                  worker_id=worker_id, heartbeat_at=now,
-                                  lease_expires_at=now + timedelta(seconds=lease_seconds))
-                          .returning(jobs_t.c.id))
-            claimed = {row[0] for row in r}
-        return [j for j in job_ids if j in claimed]
+            for chunk in range(0, len(job_ids), _IN_CHUNK):
+                r = c.execute(update(jobs_t).where(jobs_t.c.id.in_(job_ids[chunk:chunk + _IN_CHUNK]),
+                                                   jobs_t.c.status == "queued", due)
+                              .values(status="running", started_at=now, attempts=jobs_t.c.attempts + 1,
+                                      worker_id=worker_id, heartbeat_at=now,
+                                      lease_expires_at=now + timedelta(seconds=lease_seconds))
+                              .returning(jobs_t.c.id, jobs_t.c.series_id, jobs_t.c.config_id))
+                claimed.update((row[0], Claim(*row)) for row in r)
+        return [claimed[j] for j in dict.fromkeys(job_ids) if j in claimed]
 
     def renew_leases(self, worker_id: str, lease_seconds: float) -> set[str]:
         now = utcnow()
@@ -389,23 +392,44 @@ class SqlStore(JobStore):
                           .returning(jobs_t.c.id))
             return {row[0] for row in r}
 
-    def finish_job(self, job_id: str, status: str, *, worker_id: str, result: dict[str, Any] | None = None,
-                   arrays: dict[str, Any] | None = None, error: dict[str, Any] | None = None) -> bool:
-        if status not in RUN_OUTCOMES:
-            raise ValueError(status)
+    def finish_jobs(self, outcomes: list[Outcome], *, worker_id: str) -> list[bool]:
+        for o in outcomes:
+            if o.status not in RUN_OUTCOMES:
+                raise ValueError(o.status)
         now = utcnow()
+        ours = and_(jobs_t.c.status == "running", jobs_t.c.worker_id == worker_id)
+        first = list({o.job_id: o for o in reversed(outcomes)}.values())  # one write per job: its first outcome
         with self.engine.begin() as c:
-            r = c.execute(update(jobs_t).where(jobs_t.c.id == job_id, jobs_t.c.status == "running",
-                                               jobs_t.c.worker_id == worker_id)
-                          .values(status=status, finished_at=now, error=error, lease_expires_at=None))
-            if r.rowcount != 1:  # not ours any more, or a replay of a completion that was written
-                row = c.execute(select(jobs_t.c.status, jobs_t.c.worker_id).where(jobs_t.c.id == job_id)).first()
-                return row is not None and tuple(row) == (status, worker_id)
-            if status == "succeeded" and result is not None:
-                c.execute(insert(results_t), [{"job_id": job_id, "created_at": now, "payload": result}])
-                if arrays:
-                    c.execute(insert(result_arrays_t), [{"job_id": job_id, "data": pack_arrays(arrays)}])
-            return True
+            finished = set()
+            succeeded = [o.job_id for o in first if o.status == "succeeded"]
+            for chunk in range(0, len(succeeded), _IN_CHUNK):  # every success in one update
+                r = c.execute(update(jobs_t).where(jobs_t.c.id.in_(succeeded[chunk:chunk + _IN_CHUNK]), ours)
+                              .values(status="succeeded", finished_at=now, error=None, lease_expires_at=None)
+                              .returning(jobs_t.c.id))
+                finished.update(row[0] for row in r)
+            for o in first:
+                if o.status == "failed":  # each with its own problem document
+                    r = c.execute(update(jobs_t).where(jobs_t.c.id == o.job_id, ours)
+                                  .values(status="failed", finished_at=now, error=o.error, lease_expires_at=None))
+                    if r.rowcount == 1:
+                        finished.add(o.job_id)
+            written = [o for o in first if o.job_id in finished and o.status == "succeeded" and o.result is not None]
+            if written:
+                c.execute(insert(results_t), [{"job_id": o.job_id, "created_at": now, "payload": o.result}
+                                              for o in written])
+            packed = [{"job_id": o.job_id, "data": pack_arrays(o.arrays)} for o in written if o.arrays]
+            if packed:
+                c.execute(insert(result_arrays_t), packed)
+            # not ours any more, or a replay of a completion that was written: ask the row
+            others = list({o.job_id for o in outcomes} - finished)
+            now_held: dict[str, tuple[str, str]] = {}
+            for chunk in range(0, len(others), _IN_CHUNK):
+                now_held.update((row[0], (row[1], row[2])) for row in c.execute(
+                    select(jobs_t.c.id, jobs_t.c.status, jobs_t.c.worker_id)
+                    .where(jobs_t.c.id.in_(others[chunk:chunk + _IN_CHUNK]))))
+        written_status = {o.job_id: o.status for o in first if o.job_id in finished}
+        return [written_status[o.job_id] == o.status if o.job_id in finished
+                else now_held.get(o.job_id) == (o.status, worker_id) for o in outcomes]
 
     def cancel_job(self, job_id: str) -> str | None:
         # worker_id is set exactly while a job is running (cleared on re-queue), so the row
