@@ -242,3 +242,28 @@ def test_a_result_stored_as_summary_and_compact_arrays_reads_back_exactly():
     # a document of another shape (stand-in job functions) is kept whole
     assert split_result({"n": 3}, series) == ({"n": 3}, {})
     assert join_result({"n": 3}, None) == {"n": 3}
+
+
+@pytest.mark.parametrize("cfg", [{}, {"noise": "fixed", "timezone": "Europe/Berlin"}, {"method": "mle"}])
+def test_the_workers_stored_result_is_the_document_split(cfg):
+    """What the workers run (run_job_stored: no sample times, arrays as arrays) is run_job split."""
+    import json
+
+    from app.domain.jobs import run_job_stored
+    from app.domain.results import join_result, split_result
+    from app.store.sql import pack_arrays, unpack_arrays
+
+    values: list = simulated(seed=23, n=400)
+    values[10:12] = [None, None]
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    config = parse_config_json(cfg)
+    doc = run_job(series, config)
+    stored = run_job_stored(series, config)
+    summary, arrays = split_result(doc, series)
+    assert json.dumps(stored.summary, allow_nan=False, sort_keys=True) == json.dumps(summary, sort_keys=True)
+    assert sorted(stored.arrays) == sorted(arrays)
+    for name, values in arrays.items():
+        np.testing.assert_array_equal(stored.arrays[name], np.array(values, dtype=float))
+    assert split_result(stored, series) is stored
+    assert join_result(json.loads(json.dumps(stored.summary)), unpack_arrays(pack_arrays(stored.arrays))) == doc
+

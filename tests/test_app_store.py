@@ -9,7 +9,7 @@ import pytest
 
 from app_helpers import skip_unless_ci
 
-from app.store.base import InvalidCursor
+from app.store.base import Claim, InvalidCursor, Outcome
 from app.store.sql import SqlStore
 
 PG_URL = os.environ.get("AQF_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
@@ -200,6 +200,42 @@ def test_expired_lease_is_requeued_with_backoff_then_failed(app_store):
     assert app_store.requeue_expired(**RETRY) == ([], [jid])
     j = app_store.get_job(jid)
     assert j["status"] == "failed" and j["error"] == PROBLEM and j["attempts"] == 3
+
+
+def test_claim_returns_the_inputs_of_the_jobs_it_claimed(app_store):
+    s, c = _job(app_store)
+    _, (a, b, d) = app_store.create_jobs([(s["id"], c["id"])] * 3)
+    assert app_store.cancel_job(b["id"]) == "queued"
+    claims = app_store.claim([d["id"], a["id"], b["id"], a["id"]], W1, 30.0)
+    assert claims == [Claim(d["id"], s["id"], c["id"]), Claim(a["id"], s["id"], c["id"])]  # in the order asked
+    assert app_store.claim([a["id"], d["id"]], W2, 30.0) == []
+
+
+def test_finish_jobs_answers_each_outcome_in_one_transaction(app_store):
+    s, c = _job(app_store)
+    _, (a, b, d, e, f) = app_store.create_jobs([(s["id"], c["id"])] * 5)
+    app_store.claim_jobs([a["id"], b["id"], d["id"], e["id"]], W1, 30.0)
+    assert app_store.finish_job(e["id"], "succeeded", worker_id=W1, result={"e": 1}) is True
+    assert app_store.cancel_job(d["id"]) == "running"
+    outcomes = [Outcome(a["id"], "succeeded", {"a": 1}, {"curve": [36.0, None]}),
+                Outcome(b["id"], "failed", error=PROBLEM),
+                Outcome(d["id"], "succeeded", {"d": 1}),  # canceled meanwhile: discarded
+                Outcome(e["id"], "succeeded", {"e": 2}),  # a replay: True, nothing written again
+                Outcome(f["id"], "succeeded", {"f": 1}),  # never claimed
+                Outcome(a["id"], "failed", error=PROBLEM)]  # a second, different outcome of a
+    assert app_store.finish_jobs(outcomes, worker_id=W1) == [True, True, False, True, False, False]
+    assert app_store.get_result(a["id"]) == {"a": 1} and app_store.get_result_arrays(a["id"])["curve"][0] == 36.0
+    assert app_store.get_job(b["id"])["error"] == PROBLEM and app_store.get_result(b["id"]) is None
+    assert app_store.get_job(d["id"])["status"] == "canceled" and app_store.get_result(d["id"]) is None
+    assert app_store.get_result(e["id"]) == {"e": 1} and app_store.get_job(f["id"])["status"] == "queued"
+    assert app_store.finish_jobs([Outcome(a["id"], "succeeded")], worker_id=W2) == [False]  # not the holder
+    # a result the store cannot hold writes none of the lot
+    _, (g, h) = app_store.create_jobs([(s["id"], c["id"])] * 2)
+    app_store.claim_jobs([g["id"], h["id"]], W1, 30.0)
+    with pytest.raises(Exception):
+        app_store.finish_jobs([Outcome(g["id"], "succeeded", {"g": 1}),
+                               Outcome(h["id"], "succeeded", {"not json": {1, 2}})], worker_id=W1)
+    assert app_store.get_job(g["id"])["status"] == "running" and app_store.get_result(g["id"]) is None
 
 
 def test_release_job_and_release_leases(app_store):
