@@ -1,8 +1,10 @@
 """The scale-out executor: jobs travel as Celery messages to ``aqf worker`` processes.
 
 The store, not the broker, is the source of truth. A message carries only job ids (a chunk
-of a batch's jobs); the worker claims them under a lease, runs the same job function as the
-local executor (:mod:`app.executor.worker`) and completes them as the lease holder.
+of a batch's jobs); the worker claims them under a lease in one transaction, runs the same
+job function as the local executor (:mod:`app.executor.worker`) and completes them as the
+lease holder, several outcomes per transaction (:data:`COMPLETIONS_PER_WRITE`), all of them
+before the message is acknowledged.
 
 Delivery is at least once, and the leases make a second delivery harmless:
 

@@ -1,11 +1,13 @@
 """The embedded executor: a pool of long-lived worker processes driven by one dispatcher thread.
 
 * The event loop never runs CPU work: routes only call ``submit``/``cancel`` (non-blocking).
-* The dispatcher thread claims a queued job in the store under a lease held by this
-  executor (queued -> running) and sends its id to an idle worker process, which reads the
-  job's series and config from the store over its own connection; a writer
-  thread writes the answers (succeeded/failed) to the store as the lease holder, so the
-  dispatcher hands out the next job while a result is being written.
+* When a worker process is idle, the dispatcher thread claims the next queued jobs in the
+  store under a lease held by this executor (queued -> running; up to
+  :data:`CLAIMS_PER_WORKER` per process in one transaction, so a claimed job may wait a few
+  fits for a free process) and sends one to the idle process, which reads the job's series
+  and config from the store over its own connection; a writer thread writes the answers
+  (succeeded/failed) to the store as the lease holder, those that arrive close together in
+  one transaction, so the dispatcher hands out the next job while results are being written.
 * Every third of a lease it renews the leases it holds; a job missing from the renewal was
   canceled (possibly through another server on the same database): its worker is killed.
   It also re-queues any expired lease it sees and takes over queued jobs nobody dispatched
