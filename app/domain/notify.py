@@ -72,7 +72,8 @@ def notify_finished(store: JobStore, settings: Settings, job_id: str) -> None:
     url = store.claim_webhook(f"job:{job_id}")
     if url is not None:
         _send(store, settings, f"job:{job_id}", url, _job_payload(job))
-    if job.get("batch_id"):
+    batch_hook = store.get_webhook(f"batch:{job['batch_id']}") if job.get("batch_id") else None
+    if batch_hook is not None and batch_hook["state"] == "pending":  # counting the batch only when it has a callback
         batch = store.get_batch(job["batch_id"])
         if batch is not None and sum(batch["counts"][s] for s in FINISHED_STATUSES) == batch["total"]:
             url = store.claim_webhook(f"batch:{batch['id']}")
