@@ -85,6 +85,13 @@ _ON_BOUND_LOG_TOL = 1e-3
 #: The AQF scale fallback triggers when the scale ends on its upper bound or is not
 #: significantly non-zero at the 5 % level by the AQF's own SE (1.96 SE >= scale).
 _SCALE_SE_RATIO = 1.0 / 1.96
+#: The scale fallback's Newton steps stop when none exceeds this in log(theta): a tenth of
+#: the tolerance (1e-4) of the bracketing search they stand in for.
+_FALLBACK_STEP_TOL = 1e-5
+#: Full passes the Newton steps may take before the fallback brackets instead.
+_FALLBACK_MAX_PASSES = 10
+#: Longest Newton step in log(theta) (a factor e), against overshoot far from the root.
+_FALLBACK_MAX_STEP = 1.0
 #: The prior each method's filter passes use (:meth:`ParametrisedModel.prior_for`).
 _PURPOSE: dict[str, Purpose] = {"aqf": "aqf", "mle": "likelihood"}
 
@@ -305,9 +312,74 @@ class _ScaleFallback(NamedTuple):
 def _scale_fallback(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _ScaleFallback | None:
     """Fix the scale parameter k by mean(r^2 / B) = 1 and re-minimise the AQF over the others.
 
-    None when the condition has no root inside the bounds.
+    Newton steps from the fit's iterate (:func:`_scale_root_newton`), bracketing the
+    condition over the whole box only when they do not converge
+    (:func:`_scale_root_bracketed`). None when the condition has no root inside the bounds.
     """
     k = obj.problem.model.scale_parameter
+    root = _scale_root_newton(obj, u, lo, hi, k)
+    if root is None:
+        root = _scale_root_bracketed(obj, u, lo, hi, k)
+        if root is None:
+            return None
+    # SE of the scale from the moment condition: var(mean r^2/B) ~ 2/N under the model
+    theta = obj.evaluate(root).theta
+    slope = obj.condition(root).gradient[k] * theta[k]  # d log(mean) / d log(theta_k)
+    n = max(int(np.isfinite(obj.problem.z).sum()), 1)
+    se_k = float(theta[k] * np.sqrt(2.0 / n) / abs(slope)) if np.isfinite(slope) and slope != 0 else np.nan
+    return _ScaleFallback(root, se_k)
+
+
+def _scale_root_newton(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int) -> np.ndarray | None:
+    """The root of F(u) = (c(u) at k, dJ/du elsewhere), c = log mean(r^2 / B), by Newton steps
+    from the fit's iterate: the fixed point the alternation of :func:`_scale_root_bracketed`
+    tends to.
+
+    Each step is one full pass: row k of dF/du is the condition's exact gradient
+    (:meth:`Objective.condition`), the other rows start as the Gauss-Newton matrix and take
+    Broyden's secant update after each step. Others on a bound with the gradient pointing
+    out stay there. None when it does not converge in :data:`_FALLBACK_MAX_PASSES` passes, or
+    the scale is pushed against the same bound twice (the bracketing decides then).
+    """
+    u = np.clip(u, lo, hi)
+    rows = prev_u = prev_F = None
+    for _ in range(_FALLBACK_MAX_PASSES):
+        cond = obj.condition(u)
+        ev = obj.evaluate(u)
+        F = ev.grad_theta * ev.theta
+        F[k] = cond.value
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(cond.gradient))):
+            return None
+        if rows is None:
+            rows = obj.curvature_u(u)
+        else:
+            s, y = u - prev_u, F - prev_F
+            rows += np.outer(y - rows @ s, s) / (s @ s)
+        M = rows.copy()
+        M[k] = cond.gradient * ev.theta
+        free = ~(((u <= lo + 1e-12) & (F > 0)) | ((u >= hi - 1e-12) & (F < 0)))
+        free[k] = True
+        step = np.zeros_like(u)
+        try:
+            step[free] = -np.linalg.solve(M[np.ix_(free, free)], F[free])
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(step)):
+            return None
+        if np.max(np.abs(step)) < _FALLBACK_STEP_TOL:
+            return u
+        step *= min(1.0, _FALLBACK_MAX_STEP / np.max(np.abs(step)))
+        new = np.clip(u + step, lo, hi)
+        if new[k] != u[k] + step[k] and new[k] == u[k]:
+            return None
+        prev_u, prev_F, u = u, F, new
+    return None
+
+
+def _scale_root_bracketed(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int) -> np.ndarray | None:
+    """The scale's condition solved over its whole bounds (Brent), then each other parameter
+    re-minimised by a bounded scalar search, twice, all by value-only passes. None when the
+    condition does not change sign between the bounds."""
     u = u.copy()
     others = [i for i in range(u.size) if i != k]
 
@@ -329,12 +401,7 @@ def _scale_fallback(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.ndarra
                 return obj.value_only(v)
 
             u[i] = minimize_scalar(J, bounds=(lo[i], hi[i]), method="bounded", options={"xatol": 1e-4}).x
-    # SE of the scale from the moment condition: var(mean r^2/B) ~ 2/N under the model
-    h = 1e-3
-    slope = (cond(u[k] + h, u) - cond(u[k] - h, u)) / (2 * h)  # d log(mean) / d log(theta_k)
-    n = max(int(np.isfinite(obj.problem.z).sum()), 1)
-    se_k = float(np.exp(u[k]) * np.sqrt(2.0 / n) / abs(slope)) if np.isfinite(slope) and slope != 0 else np.nan
-    return _ScaleFallback(u, se_k)
+    return u
 
 
 def _calibrated_fit(obj: Objective, local: LocalOutcome, fallback: _ScaleFallback) -> tuple[LocalOutcome, np.ndarray]:

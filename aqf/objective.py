@@ -92,6 +92,8 @@ class Objective:
         """Value-only passes among them (the search, the scale condition)."""
         self._key: bytes | None = None
         self._last: Evaluation | None = None
+        self._last_run = None
+        self._last_condition: InnovationCondition | None = None
 
     # -- passes ------------------------------------------------------------------------
     @property
@@ -158,13 +160,24 @@ class Objective:
         if key != self._key or self._last is None:
             theta = np.exp(u)
             self.n_evaluations += 1
-            self._last = self._full_pass(theta)
+            self._last, self._last_run = self._full_pass(theta)
+            self._last_condition = self._last.condition
             self._key = key
             if self.callback is not None:
                 self.callback(theta, self._last.value)
         return self._last
 
-    def _full_pass(self, theta: np.ndarray) -> Evaluation:
+    def condition(self, u: np.ndarray) -> InnovationCondition:
+        """The innovation-variance condition log mean(r^2 / B) with its gradient dc/dtheta,
+        from the full pass at u (:meth:`evaluate`, memoised: no pass of its own when that
+        pass is already made). The AQF scale fallback solves c = 0 for the scale."""
+        self.evaluate(u)
+        if self._last_condition is None:
+            self._last_condition = innovation_condition(self._last_run)
+        return self._last_condition
+
+    def _full_pass(self, theta: np.ndarray):
+        """The :class:`Evaluation` at theta and the filter run it came from."""
         system, run = run_filter(self.problem, theta, sensitivities=True)
         innovations = run.b * np.sqrt(run.d_B)
         if self.method == "aqf":
@@ -176,12 +189,14 @@ class Objective:
                 f = np.r_[f, CONDITION_WEIGHT * cond.value]
                 jac = np.vstack([jac, CONDITION_WEIGHT * cond.gradient])
             n_obs = int(np.isfinite(run.b).sum())
-            return Evaluation(theta, 0.5 * float(f @ f), jac.T @ f, res, f, jac, None, n_obs, cond, innovations)
+            ev = Evaluation(theta, 0.5 * float(f @ f), jac.T @ f, res, f, jac, None, n_obs, cond, innovations)
+            return ev, run
         ll = loglikelihood_from_run(run)
         n = ll.n_obs
-        return Evaluation(
+        ev = Evaluation(
             theta, -ll.value / n, -ll.gradient / n, None, None, None, fisher_information(run) / n, n, None, innovations
         )
+        return ev, run
 
     def loglikelihood_gradient(self, theta: np.ndarray) -> np.ndarray:
         """d log L / dtheta at theta exactly (not through u), one counted pass."""

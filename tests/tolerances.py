@@ -86,3 +86,10 @@ ATOL_SMOOTHER_ILLCONDITIONED = 1e-6
 #: N(0, 1e6 I) (C^2): the prior's precision 1e-6 against the steps' information ~160 C^-2
 #: leaves ~1e-8 relative, plus the filter's rounding with a 1e6 prior variance.
 RTOL_FLAT_PRIOR_VS_GLS = 1e-6
+
+#: The AQF scale fallback's root against an independent solve of its two conditions (Brent
+#: on the innovation-variance condition, a bounded scalar search of J), in log(theta): the
+#: search tolerance 1e-4 that the fallback's bracketing path uses; its Newton steps stop at
+#: 1e-5 (aqf.identify._FALLBACK_STEP_TOL); measured 2e-7 on the day of
+#: tests/test_identify_scale.py.
+SCALE_ROOT_LOG_TOL = 1e-4
