@@ -88,7 +88,8 @@ _SCALE_SE_RATIO = 1.0 / 1.96
 #: The scale fallback's Newton steps stop when none exceeds this in log(theta): a tenth of
 #: the tolerance (1e-4) of the bracketing search they stand in for.
 _FALLBACK_STEP_TOL = 1e-5
-#: Full passes the Newton steps may take before the fallback brackets instead.
+#: Newton steps (one full pass each) before the fallback brackets instead; on the benchmark
+#: days they converge in 5-10.
 _FALLBACK_MAX_PASSES = 10
 #: Longest Newton step in log(theta) (a factor e), against overshoot far from the root.
 _FALLBACK_MAX_STEP = 1.0
@@ -338,8 +339,8 @@ def _scale_root_newton(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.nda
     Each step is one full pass: row k of dF/du is the condition's exact gradient
     (:meth:`Objective.condition`), the other rows start as the Gauss-Newton matrix and take
     Broyden's secant update after each step. Others on a bound with the gradient pointing
-    out stay there. None when it does not converge in :data:`_FALLBACK_MAX_PASSES` passes, or
-    the scale is pushed against the same bound twice (the bracketing decides then).
+    out stay there. None when it does not converge in :data:`_FALLBACK_MAX_PASSES` steps, or
+    a step pushes the scale out through the bound it sits on (the bracketing decides then).
     """
     u = np.clip(u, lo, hi)
     rows = prev_u = prev_F = None
