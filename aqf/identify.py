@@ -77,7 +77,7 @@ from .objective import Objective
 from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome
 from .options import METHODS, OPTIMIZERS, FitOptions, check_fit_options
 
-__all__ = ["FitResult", "identify", "METHODS", "OPTIMIZERS", "fisher_information"]
+__all__ = ["FitResult", "identify", "METHODS", "OPTIMIZERS", "PRIOR_PURPOSE", "fisher_information"]
 
 
 #: Distance in log(theta) under which an estimate counts as "on a bound" (0.1 %).
@@ -93,8 +93,10 @@ _FALLBACK_STEP_TOL = 1e-5
 _FALLBACK_MAX_PASSES = 10
 #: Longest Newton step in log(theta) (a factor e), against overshoot far from the root.
 _FALLBACK_MAX_STEP = 1.0
-#: The prior each method's filter passes use (:meth:`ParametrisedModel.prior_for`).
-_PURPOSE: dict[str, Purpose] = {"aqf": "aqf", "mle": "likelihood"}
+#: The prior each method's filter passes use (:meth:`ParametrisedModel.prior_for`): a caller
+#: that resolves the model on the series itself (to read the defaults the series sets, such as
+#: the floor of R) resolves it for this purpose and hands identify the resolved model.
+PRIOR_PURPOSE: dict[str, Purpose] = {"aqf": "aqf", "mle": "likelihood"}
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,7 @@ def identify(
 
     opts = options(model)
     z, _ = on_model_grid(model, z, tz=tz)
-    problem = prepare(model, z, purpose=_PURPOSE[opts.method])
+    problem = prepare(model, z, purpose=PRIOR_PURPOSE[opts.method])
     if bounds is None or theta0 is None:  # the series may narrow the defaults (the floor of R)
         opts = options(problem.model)
     obj = Objective(problem, opts.method, opts.burn_in, callback)

@@ -15,7 +15,7 @@ import numpy as np
 
 import aqf
 from aqf.cosinor import cosinor
-from aqf.identify import _PURPOSE as FIT_PURPOSE
+from aqf.identify import PRIOR_PURPOSE
 
 from .configs import build_model, candidate_models, fit_options, model_arguments, window_samples
 from .ingest import series_times
@@ -56,7 +56,7 @@ def _computed(series: dict[str, Any], config: dict[str, Any], start: Any) -> dic
     # the model resolved on the window as identify resolves it: the defaults of the parameters
     # the config does not name come from it (the floor of R), and identify is given it, so the
     # prior is computed once
-    resolved = model.prior_for(FIT_PURPOSE[fit_options(config, model)["method"]], z[:n_id])
+    resolved = model.prior_for(PRIOR_PURPOSE[fit_options(config, model)["method"]], z[:n_id])
     options = fit_options(config, resolved)
     fit = aqf.identify(resolved, z[:n_id], **options)
     est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval, tz=config.get("timezone"))
