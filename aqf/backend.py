@@ -12,8 +12,9 @@ holds them to it):
     (eq. 15, 21). Several times slower; it is what the kernels are tested against.
 
 The setting is read in :func:`aqf.functional.run_filter` (every filter pass of the
-AQF, the likelihood, ``identify`` and ``estimate``) and
-:func:`aqf.functional.residuals_from_run` (every AQF window assembly); the one-call
+AQF, the likelihood, ``identify`` and ``estimate``),
+:func:`aqf.functional.residuals_from_run` (every AQF window assembly) and
+:func:`aqf.observability.check_observable` (the staircase test of W*'s rows); the one-call
 public passes of a 4dDRCM-size model (``aqf_value_and_gradient``, ``aqf_value``,
 ``loglikelihood``: :func:`aqf._kernels.public_aqf_pass`) step aside to those two
 under the reference.

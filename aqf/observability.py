@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _kernels
+from .backend import uses_reference
 from .errors import UnobservableError
 from .lqg import LqgSystem
 
@@ -144,12 +145,15 @@ def check_observable(Phi: np.ndarray, H: np.ndarray, structure: ObservabilityStr
     K-harmonic model at small lambda: cond(W*) = 3.4e14 for K = 3, tau = 5 min, lambda =
     1e-4), so the singular values of W* cannot tell such a system from an unobservable
     one. The orthogonal staircase (:func:`staircase_reference`, compiled as
-    :func:`aqf._kernels.staircase`) spans the same rows with an orthonormal basis, and a
+    :func:`aqf._kernels.staircase`, the one :mod:`aqf.backend` chooses) spans the same rows with an orthonormal basis, and a
     row counts as dependent when its part orthogonal to the rows before it, relative to
     its length, is not above 1e-13. Only a caller that inverts W* (the standard
     observable form) needs W* itself to be well conditioned.
     """
-    r, part = _kernels.staircase(Phi, H, structure.rows, _RANK_RTOL)
+    if uses_reference():
+        r, part = staircase_reference(Phi, H, structure)
+    else:
+        r, part = _kernels.staircase(Phi, H, structure.rows, _RANK_RTOL)
     if r >= 0:
         j, k = structure.rows[r]
         raise UnobservableError(
