@@ -35,6 +35,8 @@ from .kalman import kalman_predictor
 from .lqg import LqgSystem, ParametrisedModel, Rhythm, StateReadout
 from .models import Drcm, Drcm4
 from .simulate import simulate
+from .steps import Step, StepScan, scan_steps
+from . import steps
 from .udfilter import ud_filter
 from .warmup import warmup
 from .batch import identify_many
@@ -64,6 +66,10 @@ __all__ = [
     "Comparison",
     "Candidate",
     "DayRow",
+    "Step",
+    "StepScan",
+    "scan_steps",
+    "steps",
     "Estimate",
     "Whiteness",
     "simulate",

@@ -93,3 +93,10 @@ RTOL_FLAT_PRIOR_VS_GLS = 1e-6
 #: 1e-5 (aqf.identify._FALLBACK_STEP_TOL); measured 2e-7 on the day of
 #: tests/test_identify_scale.py.
 SCALE_ROOT_LOG_TOL = 1e-4
+
+#: The step scan's threshold (a quantile of max t_d^2 over aqf.steps.NULL_DRAWS = 1e5 seeded
+#: normal draws) against the closed form for independent or identical statistics: the
+#: standard error of an empirical 95 % quantile, sqrt(0.05 0.95 / 1e5) / density, is 0.023
+#: for one chi-square(1) (density 0.030 at 3.84) and 0.026 for the maximum of six (density
+#: 0.027 at 6.96); 0.1 is four of them.
+THRESHOLD_QUANTILE_ATOL = 0.1

@@ -1,0 +1,128 @@
+"""Monte Carlo of the library's step scan (:func:`aqf.scan_steps`): the step week, steady weeks, other lengths.
+
+The seeded weeks of :mod:`aqf.experiments.days` (7 days, tau = 5 min, theta = (0.01, 0.3),
+u* + 0.3 C from day 4 on in the "step" scenario, u* = 36 throughout in the "steady" one,
+seeds 0..R-1), and steady series of other lengths (``--lengths``, days; seeds from 2000
+on, ``--length-replications`` each), each answered by
+``aqf.scan_steps(aqf.Drcm4(), z, start=2026-03-01 00:00 UTC)`` at its default threshold
+(a 5 % family-wise false-step rate per series) and, for the weeks, at the other
+``--rates`` as well (the same fits, :func:`aqf.steps.scan_fits`, decided at each rate by
+:func:`aqf.steps.decide`, which is what ``scan_steps`` does). The CPU time is that of
+the fits and the default decision.
+
+Per scenario: the per-day mean RMS against the day's u* (over days and seeds), the
+coverage of the per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 %
+interval excludes 0, the issue's definition), "false step" (some other day-to-day
+change's interval excludes 0), the median threshold, the median number of steps, and the
+CPU seconds per series (time.process_time of the worker).
+
+Usage::
+
+    python -m aqf.experiments.step_scan --replications 400 --lengths 2 3 14 --length-replications 200 --jobs 2 [--markdown]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+
+from .days import DAYS, N_DAY, START, STEP, THETA_TRUE, U_STAR, simulate_week
+
+#: Seeds of the steady series of other lengths (disjoint from the weeks' 0..R-1).
+LENGTH_SEED0 = 2000
+
+
+def _series(seed: int, scenario: str, days: int) -> tuple[np.ndarray, np.ndarray]:
+    import aqf
+
+    if days == DAYS:
+        return simulate_week(seed, scenario)
+    return aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, days * N_DAY, seed=seed), np.full(days, U_STAR)
+
+
+def _answer(scan, truth: np.ndarray, step_day: int | None) -> dict:
+    """What one scan says against the truth (step_day: the 0-based first day of the new level)."""
+    means = np.array([r.daily_mean for r in scan.days])
+    stds = np.array([r.daily_mean_std for r in scan.days])
+    excludes = [r.change is not None and abs(r.change) > 1.959963984540054 * r.change_std for r in scan.days]
+    return {
+        "sq": float(np.sum((means - truth) ** 2)), "days": len(truth),
+        "covered": float(np.mean(np.abs(means - truth) <= 1.959963984540054 * stds)),
+        "detected": bool(step_day is not None and excludes[step_day]),
+        "false": bool(any(e for d, e in enumerate(excludes) if d != step_day)),
+        "threshold": float(scan.threshold), "n_steps": len(scan.steps),
+    }  # fmt: skip
+
+
+def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...]) -> dict:
+    """The scan of one series at each false-step rate, and its CPU seconds at the first."""
+    import aqf
+
+    z, truth = _series(seed, scenario, days)
+    step_day = 3 if scenario == "step" else None
+    t0 = time.process_time()
+    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START)
+    out = {}
+    for i, rate in enumerate(rates):
+        out[rate] = _answer(aqf.steps.decide(fits, rate), truth, step_day)
+        if i == 0:
+            out[rate]["cpu"] = time.process_time() - t0
+    return out
+
+
+def _run(tasks: list[tuple], jobs: int) -> list[dict]:
+    if jobs <= 1:
+        return [run_one(*t) for t in tasks]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(run_one, *zip(*tasks), chunksize=4))
+
+
+def _cells(rows: list[dict], scenario: str) -> list[str]:
+    rms = math.sqrt(sum(r["sq"] for r in rows) / sum(r["days"] for r in rows))
+    detected = np.mean([r["detected"] for r in rows])
+    k = len(rows)
+    return [f"{rms:.4f}", f"{np.mean([r['covered'] for r in rows]):.2f}",
+            "-" if scenario != "step" else f"{detected:.3f} ± {math.sqrt(detected * (1 - detected) / k):.3f}",
+            f"{np.mean([r['false'] for r in rows]):.3f}", f"{np.median([r['threshold'] for r in rows]):.2f}",
+            f"{np.median([r['n_steps'] for r in rows]):g}"]  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m aqf.experiments.step_scan", description=__doc__.split("\n")[0])
+    ap.add_argument("--replications", type=int, default=100, help="step and steady weeks each")
+    ap.add_argument("--lengths", type=int, nargs="*", default=[2, 3, 14], help="days of the other steady series")
+    ap.add_argument("--length-replications", type=int, default=100)
+    ap.add_argument("--rates", type=float, nargs="+", default=[0.05, 0.10, 0.20],
+                    help="false-step rates of the weeks (the first, the default, also for the other lengths)")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--markdown", action="store_true")
+    args = ap.parse_args(argv)
+    rates = tuple(args.rates)
+    groups = [("step", DAYS, range(args.replications), rates), ("steady", DAYS, range(args.replications), rates)]
+    groups += [("steady", d, range(LENGTH_SEED0, LENGTH_SEED0 + args.length_replications), rates[:1])
+               for d in args.lengths]  # fmt: skip
+    tasks = [(s, scenario, days, rs) for scenario, days, seeds, rs in groups for s in seeds]
+    results = iter(_run(tasks, args.jobs))
+    header = ["series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
+              "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
+    print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))
+    if args.markdown:
+        print("|" + "---|" * len(header))
+    for scenario, days, seeds, rs in groups:
+        rows = [next(results) for _ in seeds]
+        cpu = np.mean([r[rs[0]]["cpu"] for r in rows])
+        for rate in rs:
+            cells = [scenario, str(days), str(days - 1), f"{rate:g}", str(len(rows))]
+            cells += _cells([r[rate] for r in rows], scenario) + [f"{cpu:.2f}"]
+            print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
