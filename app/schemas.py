@@ -494,14 +494,37 @@ class CosinorSummary(BaseModel):
 class DayPublic(BaseModel):
     date: str = Field(description="local calendar date, YYYY-MM-DD, in the config's timezone (default the series' "
                                   "zone: its IANA zone, else the UTC offset of its start)")
-    daily_mean: float | None = Field(description="average of the smoothed daily mean over the day, Cel")
+    daily_mean: float | None = Field(description="average of the smoothed daily mean over the day, Cel (with a "
+                                                 "constant daily mean: the level of the step scan's model, the "
+                                                 "steps in force added)")
     daily_mean_std: float | None
-    change: float | None = Field(default=None, description="daily_mean minus the previous day's, Cel")
+    change: float | None = Field(default=None, description="daily_mean minus the previous day's, Cel (with a "
+                                                           "constant daily mean: the step at this midnight, 0 "
+                                                           "where the scan found none)")
     change_std: float | None = None
     amplitude: float | None
     acrophase_clock: str | None
     n_observed: int
     n_samples: int
+
+
+class StepPublic(BaseModel):
+    date: str = Field(description="the first local day at the new level, YYYY-MM-DD")
+    size: float | None = Field(description="the new level minus the previous one, Cel")
+    std: float | None = Field(description="its standard error, Cel")
+    ci_low: float | None = Field(description="95 % interval of the size: size - 1.96 std")
+    ci_high: float | None
+    statistic: float | None = Field(description="the likelihood-ratio statistic that admitted the step")
+
+
+class StepScanPublic(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    false_step_rate: float = Field(description="the nominal share of series without a step in which the scan "
+                                               "finds one (family-wise over the midnights)")
+    threshold: float | None = Field(description="the statistic a step must exceed (null: no candidate midnight)")
+    candidates: int = Field(description="local midnights scanned (measured samples on both sides)")
+    theta: ThetaPair = Field(description="theta of the model the days rows come from (MLE on the whole series)")
+    found: list[StepPublic]
 
 
 class ModelChoicePublic(BaseModel):
@@ -548,3 +571,7 @@ class ResultPublic(BaseModel):
         default=None, description="one row per local calendar day when the series spans more than one")
     model_choice: list[ModelChoicePublic] | None = Field(
         default=None, description='every candidate of "harmonics": "auto", in the order fitted; the smallest BIC won')
+    steps: StepScanPublic | None = Field(
+        default=None, description="the steps of a constant daily mean at local midnights (aqf.scan_steps) when the "
+                                  "series spans more than one local day; its model gives the days rows. null for "
+                                  "one day or a drifting mean")

@@ -135,9 +135,11 @@ def test_fit_prints_the_day_rows_as_a_table(tmp_path):
     out = json.loads(p.stdout)
     lines = [x for x in p.stderr.strip().splitlines() if not x.startswith("aqf fit: warning")]
     assert lines[0] == "per-day answers of A (Cel)" and lines[1].split()[:3] == ["date", "mean", "std"]
-    rows = lines[2:]
-    assert len(rows) == len(out["days"]) == 2
+    rows, steps = lines[2:4], lines[4:]
+    assert len(out["days"]) == 2
     for line, day in zip(rows, out["days"]):
         cells = line.split()
         assert cells[0] == day["date"] and float(cells[1]) == round(day["daily_mean"], 3)
         assert cells[-1] == f"{day['n_observed']}/{day['n_samples']}"
+    assert steps[0].startswith("steps of the daily mean at 1 local midnight(s), threshold ")
+    assert len(steps) == 1 + max(len(out["steps"]["found"]), 1)

@@ -86,9 +86,30 @@ def test_run_job_reports_the_smoother_and_the_days():
     assert [d["date"] for d in res["days"]] == ["2024-03-01", "2024-03-02"]
     assert [d["n_samples"] for d in res["days"]] == [288, 112]
     assert res["days"][0]["change"] is None
-    # the 4dDRCM's daily mean is constant: the same for both days, their change 0 +- 0
-    assert abs(res["days"][1]["change"]) < 1e-9 and res["days"][1]["change_std"] < 1e-6
-    assert res["days"][1]["daily_mean"] == pytest.approx(est.days[1].daily_mean, rel=1e-9)
+    # a constant daily mean: the rows are the step scan's (the whole series, theta by MLE)
+    scan = aqf.scan_steps(model, z, start=START, tau=5.0)
+    assert res["days"][1]["daily_mean"] == pytest.approx(scan.days[1].daily_mean, rel=1e-9)
+    assert res["days"][1]["daily_mean_std"] == pytest.approx(scan.days[1].daily_mean_std, rel=1e-9)
+    assert res["steps"]["candidates"] == 1 and res["steps"]["false_step_rate"] == 0.05
+    assert res["steps"]["threshold"] == pytest.approx(scan.threshold, rel=1e-12)
+    assert [s["date"] for s in res["steps"]["found"]] == [s.date.isoformat() for s in scan.steps]
+    if not scan.steps:  # no step: the same level both days, their change 0 +- 0
+        assert res["days"][1]["change"] == 0.0 and res["days"][1]["change_std"] == 0.0
+
+
+def test_run_job_places_a_step_at_local_midnight():
+    """Two days at +02:00 with +0.6 C from the second local day on: the scan's step, its
+    interval, and the day rows that carry it."""
+    values = np.array(simulated(seed=45, n=576), dtype=float)
+    values[288:] += 0.6
+    series = parse_series_json(series_json([round(v, 3) for v in values], start=START), tolerance=0.1)
+    res = run_job(series, parse_config_json({"method": "mle"}))
+    json.dumps(res, allow_nan=False)
+    [step] = res["steps"]["found"]
+    assert step["date"] == "2024-03-02" and step["ci_low"] < 0.6 < step["ci_high"] and step["ci_low"] > 0
+    assert res["days"][1]["change"] == pytest.approx(step["size"], rel=1e-12)
+    assert res["days"][1]["change_std"] == pytest.approx(step["std"], rel=1e-12)
+    assert step["statistic"] > res["steps"]["threshold"]
 
 
 def test_run_job_counts_the_days_in_the_config_timezone():
@@ -136,7 +157,8 @@ def test_automatic_harmonics_on_a_short_recording_fits_what_it_can(n):
 
 def test_a_single_local_day_has_no_day_rows():
     series = parse_series_json(series_json(simulated(seed=44, n=200), start=START), tolerance=0.1)
-    assert run_job(series, parse_config_json({}))["days"] is None
+    res = run_job(series, parse_config_json({}))
+    assert res["days"] is None and res["steps"] is None
 
 
 def test_run_job_with_two_harmonics_equals_aqf():

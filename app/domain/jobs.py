@@ -39,6 +39,16 @@ def run_job_stored(series: dict[str, Any], config: dict[str, Any]) -> StoredResu
     return stored_result_document(series=series, **_computed(series, config, start))
 
 
+def _step_scan(model: aqf.Drcm, z: np.ndarray, est: aqf.Estimate, start: Any, interval: float,
+               timezone: str | None) -> aqf.StepScan | None:
+    """The per-day answers of a series over more than one local day with a constant daily mean:
+    the steps at local midnights (:func:`aqf.scan_steps`, its default 5 % false-step rate);
+    None for one local day or a drifting mean (the rows are then the estimate's)."""
+    if model.drift or est.days is None or len(est.days) < 2:
+        return None
+    return aqf.scan_steps(model, z, start=start, tau=interval, tz=timezone)
+
+
 def _computed(series: dict[str, Any], config: dict[str, Any], start: Any) -> dict[str, Any]:
     """The fit, the estimate and the cosinor of a series: the parts of its result document."""
     interval = float(series["interval_minutes"])
@@ -62,5 +72,5 @@ def _computed(series: dict[str, Any], config: dict[str, Any], start: Any) -> dic
     est = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval, tz=config.get("timezone"))
     return {"fit": fit, "estimate": est, "model": model, "model_arguments": arguments, "fit_options": options,
             "config": config, "start": start, "zone": series.get("zone"), "identification_samples": n_id,
-            "choice": choice,
+            "choice": choice, "steps": _step_scan(model, z, est, start, interval, config.get("timezone")),
             "cosinor": cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()}

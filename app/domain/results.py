@@ -105,13 +105,15 @@ def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, mo
               fit_options: dict[str, Any], config: dict[str, Any], times: list[str] | None,
               times_utc: list[str] | None, n_samples: int, array: Callable[[Any], Any],
               identification_samples: int, start: datetime, cosinor: dict[str, Any],
-              zone: str | None = None, choice: aqf.Comparison | None = None) -> dict[str, Any]:
+              zone: str | None = None, choice: aqf.Comparison | None = None,
+              steps: aqf.StepScan | None = None) -> dict[str, Any]:
     """The result document, its per-sample arrays made by ``array`` (lists of numbers, or arrays).
 
     ``start`` is the aware time of the first sample; ``model_arguments`` and ``fit_options``
     are what :class:`aqf.Drcm` and :func:`aqf.identify` were given (``theta0`` None: the
     model's default); ``cosinor`` is the cosinor fit of the series (``aqf.cosinor``, as
-    JSON); ``choice`` is the comparison of ``"harmonics": "auto"``. The acrophase is a clock
+    JSON); ``choice`` is the comparison of ``"harmonics": "auto"``; ``steps`` the step scan of a
+    multi-day constant-mean series, whose rows are then the ``days``. The acrophase is a clock
     time in the series' zone (``acrophase_clock``, counted in the offset of the start) and in
     UTC.
     """
@@ -185,7 +187,8 @@ def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, mo
             },
             "standardized_innovations": array(estimate.standardized_innovations),
         },
-        "days": _days(estimate.days),
+        "days": _days(estimate.days if steps is None else steps.days),
+        "steps": _steps(model, steps),
         "model_choice": None if choice is None else [
             {"harmonics": int(c.model.harmonics), "drift": bool(c.model.drift), "loglike": _num(c.loglike),
              "bic": _num(c.bic), "whiteness_p": _num(c.whiteness_p)}
@@ -209,6 +212,19 @@ def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
     ]
 
 
+def _steps(model: aqf.Drcm, scan: aqf.StepScan | None) -> dict[str, Any] | None:
+    """The step scan of the per-day rows: its threshold, the theta of its rows and the steps found."""
+    if scan is None:
+        return None
+    theta, _ = public_values(model, scan.theta)
+    return {
+        "false_step_rate": float(scan.false_step_rate), "threshold": _num(scan.threshold),
+        "candidates": len(scan.candidates), "theta": _pair(theta, public_names(model)),
+        "found": [{"date": s.date.isoformat(), "size": _num(s.size), "std": _num(s.std), "ci_low": _num(s.interval[0]),
+                   "ci_high": _num(s.interval[1]), "statistic": _num(s.statistic)} for s in scan.steps],
+    }  # fmt: skip
+
+
 def day_table(result: dict[str, Any], subject: str | None = None) -> str:
     """The ``days`` of a result document as a plain-text table ("" without day rows)."""
     rows = result.get("days")
@@ -227,7 +243,20 @@ def day_table(result: dict[str, Any], subject: str | None = None) -> str:
             f"{f(r['change'], '+7.3f')}  {f(r['change_std'], '6.3f')}  {f(r['amplitude'], '9.3f')}  "
             f"{r['acrophase_clock'] or '-':>9}  {r['n_observed']:>4}/{r['n_samples']:<3}"
         )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _step_lines(result.get("steps"))) + "\n"
+
+
+def _step_lines(scan: dict[str, Any] | None) -> list[str]:
+    """The steps of a result's step scan under its day table (none: no scan ran)."""
+    if not scan:
+        return []
+    if not scan["candidates"]:
+        return ["steps of the daily mean: no local midnight has measured samples on both sides"]
+    head = (f"steps of the daily mean at {scan['candidates']} local midnight(s), threshold {scan['threshold']:.2f} "
+            f"({100 * scan['false_step_rate']:g} % false steps per series):")  # fmt: skip
+    found = [f"  from {s['date']}: {s['size']:+.3f} +- {s['std']:.3f} (95 % interval {s['ci_low']:+.3f} to "
+             f"{s['ci_high']:+.3f}, statistic {s['statistic']:.2f})" for s in scan["found"]]  # fmt: skip
+    return [head] + (found or ["  none"])
 
 
 # The per-sample arrays of a result document, stored apart from its summary (see
