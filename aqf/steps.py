@@ -78,7 +78,10 @@ from .functional import Problem, loglikelihood_from_run, prepare, run_filter
 from .identify import identify
 from .lqg import ParametrisedModel
 
-__all__ = ["Step", "StepScan", "ScanFits", "scan_steps", "scan_fits", "decide", "step_threshold", "FALSE_STEP_RATE", "NULL_DRAWS"]
+__all__ = [
+    "FALSE_STEP_RATE", "NULL_DRAWS", "ScanFits", "Step", "StepScan", "decide", "scan_fits", "scan_steps",
+    "step_threshold",
+]  # fmt: skip
 
 #: The family-wise false-step rate per series that the default threshold is set to.
 FALSE_STEP_RATE = 0.05
@@ -252,6 +255,13 @@ def scan_steps(
     StepScan
         No candidate (a series within one local day, or measured on one side only of
         every midnight): no step, the rows of the constant-mean model.
+
+    Raises
+    ------
+    InputError
+        A drifting mean (field "model"), a rate outside (0, 1), ``max_steps`` < 1, a
+        ``start`` that is not a datetime (or naive with ``tz``), a bad ``tau`` or ``tz``;
+        and whatever :func:`aqf.identify` raises for the series (too short, unobservable).
     """
     _check_options(model, false_step_rate, max_steps)
     return decide(scan_fits(model, z, start=start, tau=tau, tz=tz), false_step_rate, max_steps)
