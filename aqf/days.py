@@ -32,7 +32,7 @@ from .errors import InputError
 from .lqg import ParametrisedModel
 from .smoother import SmootherRun, linear_functional_variance
 
-__all__ = ["DayRow", "day_rows", "local_dates", "resolve_zone"]
+__all__ = ["DayRow", "day_bounds", "day_rows", "local_dates", "resolve_zone"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,36 @@ def local_dates(start: datetime, tau: float, N: int, zone: tzinfo | None) -> lis
     return [_local(start, zone, t * tau).date() for t in range(N)]
 
 
+def day_bounds(start: datetime, tau: float, N: int, zone: tzinfo | None) -> tuple[list[int], list[date]]:
+    """The runs of samples with one local date: their bounds [0, ..., N] and their dates.
+
+    Sample t is in the run that starts at the last bound <= t (a date that comes back
+    after a daylight-saving change begins a run of its own). In a fixed offset (a naive
+    ``start`` or a :class:`datetime.timezone`) the local date never goes back, so each
+    run's end is found by bisection on the date of the same :func:`_local` times, a few
+    dozen dates per day instead of one per sample; in an IANA zone every sample's date is
+    read.
+    """
+    if zone is not None and not isinstance(zone, timezone):
+        dates = local_dates(start, tau, N, zone)
+        bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
+        return bounds, [dates[lo] for lo in bounds[:-1]]
+    bounds, run_dates = [0], []
+    while bounds[-1] < N:
+        lo = bounds[-1]
+        day = _local(start, zone, lo * tau).date()
+        run_dates.append(day)
+        first, last = lo + 1, N  # the run ends in (lo, N]: the first later sample of another date, else N
+        while first < last:
+            mid = (first + last) // 2
+            if _local(start, zone, mid * tau).date() == day:
+                first = mid + 1
+            else:
+                last = mid
+        bounds.append(first)
+    return bounds, run_dates
+
+
 def day_rows(
     model: ParametrisedModel, smoothed: SmootherRun, z: np.ndarray, *, tau: float, start: datetime,
     tz: str | tzinfo | None = None,
@@ -99,11 +129,10 @@ def day_rows(
     zone = resolve_zone(start, tz)
     z = np.asarray(z, dtype=float).reshape(smoothed.state.shape[0], -1)
     N = z.shape[0]
-    dates = local_dates(start, tau, N, zone)
+    bounds, dates = day_bounds(start, tau, N, zone)
     c = np.asarray(model.readout.daily_mean, dtype=float)
     mean_t = smoothed.state @ c
     observed = np.all(np.isfinite(z), axis=1)
-    bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
     rows: list[DayRow] = []
     prev: tuple[int, int] | None = None
     for lo, hi in zip(bounds[:-1], bounds[1:]):
@@ -126,7 +155,7 @@ def day_rows(
             peak = _local(start, zone, rhythm.peak_minutes + k * rhythm.period)
             clock = f"{peak.hour:02d}:{peak.minute:02d}"
         rows.append(
-            DayRow(dates[lo], m, std, change, change_std, amplitude, clock, int(observed[lo:hi].sum()), hi - lo)
+            DayRow(dates[len(rows)], m, std, change, change_std, amplitude, clock, int(observed[lo:hi].sum()), hi - lo)
         )
         prev = (lo, hi)
     return tuple(rows)

@@ -13,7 +13,7 @@ from scipy.linalg import solve_triangular
 
 from .errors import InputError, NotPositiveDefiniteError
 
-__all__ = ["UDFactors", "ud_factor", "ud_factor_derivative", "ud_rebuild"]
+__all__ = ["UDFactors", "is_symmetric", "ud_factor", "ud_factor_derivative", "ud_rebuild"]
 
 
 class UDFactors(NamedTuple):
@@ -23,6 +23,11 @@ class UDFactors(NamedTuple):
     """(n, n) unit upper triangular."""
     d: np.ndarray
     """(n,) diagonal of D, positive (zero only where ``allow_singular``)."""
+
+
+def is_symmetric(P: np.ndarray) -> bool:
+    """``np.allclose(P, P.T)`` for a finite square P, exact equality tried first (the common case, cheaper)."""
+    return bool(np.array_equal(P, P.T) or np.allclose(P, P.T))
 
 
 def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -> UDFactors:
@@ -60,6 +65,9 @@ def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -
         raise InputError(f"{name} has non-finite entries", field=name)
     n = P.shape[0]
     scale = max(float(np.max(np.abs(np.diag(P)))), np.finfo(float).tiny) if n else 1.0
+    off_diagonal = P - np.diag(np.diag(P))
+    if n and not (np.any(off_diagonal) or np.any(np.signbit(off_diagonal))):  # every one +0.0
+        return _diagonal_factors(P, scale, name=name, allow_singular=allow_singular)
     U = np.eye(n)
     d = np.zeros(n)
     for j in range(n - 1, -1, -1):
@@ -77,6 +85,25 @@ def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -
                 field=name,
             )
     return UDFactors(U, d)
+
+
+def _diagonal_factors(P: np.ndarray, scale: float, *, name: str, allow_singular: bool) -> UDFactors:
+    """:func:`ud_factor` of a diagonal P (every off-diagonal entry +0.0), without the loop.
+
+    The loop's own values: its sums are sums of +0.0, so d_j = P_jj - 0 = P_jj and
+    U_ij = (0 - 0) / d_j = +0.0, U = I; the pivots are judged as there, the last failing
+    one named first.
+    """
+    p = np.diag(P).copy()
+    positive = (p > 0.0) & ~(allow_singular & (p <= 1e-14 * scale))
+    singular = ~positive & (allow_singular & (p >= -1e-12 * scale))
+    if not np.all(positive | singular):
+        j = int(np.flatnonzero(~(positive | singular))[-1])  # the loop runs from the last pivot down
+        raise NotPositiveDefiniteError(
+            f"{name} is not positive {'semi' if allow_singular else ''}definite (UD pivot {j} is {p[j]:.3g})",
+            field=name,
+        )
+    return UDFactors(np.eye(P.shape[0]), np.where(positive, p, 0.0))
 
 
 def ud_factor_derivative(U: np.ndarray, d: np.ndarray, dP: np.ndarray) -> UDFactors:

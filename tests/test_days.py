@@ -107,3 +107,37 @@ def test_an_unknown_zone_is_an_input_error():
         aqf.estimate(aqf.Drcm4(), THETA_TRUE, _series(600), datetime(2026, 1, 1, tzinfo=timezone.utc),
                      smooth=True, tau=5.0, tz="Mars/Olympus")  # fmt: skip
     assert err.value.field == "tz"
+
+
+def _bounds_sample_by_sample(start, tau, N, zone):
+    """The runs of one local date read off every sample's date (the definition)."""
+    from aqf.days import local_dates
+
+    dates = local_dates(start, tau, N, zone)
+    bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
+    return bounds, [dates[lo] for lo in bounds[:-1]]
+
+
+@pytest.mark.parametrize("start", [
+    datetime(2026, 3, 1, tzinfo=timezone.utc),
+    datetime(2026, 3, 1, 23, 57, 30, 250, tzinfo=timezone(timedelta(hours=-3, minutes=-30))),
+    datetime(2026, 12, 31, 12, 0, 0, 1, tzinfo=timezone(timedelta(hours=14))),
+    datetime(2026, 3, 28, 22, 0),  # naive: wall-clock days
+])
+@pytest.mark.parametrize("tau,N", [(5.0, 288), (5.0, 1), (5.0, 2000), (1.0 / 3.0, 5000), (7.3, 900),
+                                   (1440.0 - 1e-6, 40), (1e-3, 3000), (61.7, 97)])
+def test_day_bounds_by_bisection_equal_the_dates_of_every_sample(start, tau, N):
+    """In a fixed offset day_bounds bisects on the same local times: the runs are those of
+    every sample's date, exactly."""
+    from aqf.days import day_bounds, resolve_zone
+
+    zone = resolve_zone(start, None)
+    assert day_bounds(start, tau, N, zone) == _bounds_sample_by_sample(start, tau, N, zone)
+
+
+def test_day_bounds_in_an_iana_zone_read_every_sample():
+    """Across Berlin's autumn change (a date never goes back there, but in an IANA zone it may)."""
+    from aqf.days import day_bounds
+
+    start = datetime(2026, 10, 24, 21, 0, tzinfo=BERLIN)
+    assert day_bounds(start, 5.0, 900, BERLIN) == _bounds_sample_by_sample(start, 5.0, 900, BERLIN)

@@ -105,3 +105,49 @@ def test_ud_rejects_bad_input(P):
     with pytest.raises(InputError, match="P") as exc:
         ud_factor(P)
     assert isinstance(exc.value, ValueError)
+
+
+@pytest.mark.parametrize("diagonal,allow_singular", [
+    ([0.01, 1.0, 0.0625, 4.0], False),
+    ([1e-300, 3.0, 2.5e7], False),
+    ([2.0, 0.0, 1.0, 1e-16], True),
+    ([0.0, -1e-13, 5.0], True),
+    ([1.0, 0.0, 2.0], False),
+    ([1.0, -2.0, 3.0], False),
+    ([1.0, -1e-3, 3.0, 0.0], True),
+])
+def test_ud_of_a_diagonal_matrix_is_the_loops(diagonal, allow_singular):
+    """A diagonal P takes the loop-free path: the same d bit for bit, U = I and the same
+    refusal as the loop, which a -0.0 off the diagonal forces (and as the compiled kernel)."""
+    from aqf._kernels import _ud_factor
+
+    P = np.diag(diagonal)
+    loop_P = P.copy()
+    loop_P[0, -1] = loop_P[-1, 0] = -0.0
+    try:
+        U_loop, d_loop = ud_factor(loop_P, allow_singular=allow_singular)
+    except NotPositiveDefiniteError as e:
+        with pytest.raises(NotPositiveDefiniteError) as fast:
+            ud_factor(P, allow_singular=allow_singular)
+        assert str(fast.value) == str(e)
+        assert not _ud_factor(P, np.empty_like(P), np.empty(len(diagonal)), allow_singular)
+        return
+    U, d = ud_factor(P, allow_singular=allow_singular)
+    assert d.tobytes() == d_loop.tobytes()
+    np.testing.assert_array_equal(U, U_loop)  # equal up to the sign of a zero
+    assert U.tobytes() == np.eye(len(diagonal)).tobytes()
+    U_k, d_k = np.empty_like(P), np.empty(len(diagonal))
+    assert _ud_factor(P, U_k, d_k, allow_singular)
+    assert d_k.tobytes() == d.tobytes() and U_k.tobytes() == U.tobytes()
+
+
+def test_is_symmetric_is_allclose():
+    from aqf.ud import is_symmetric
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 4))
+    S = A + A.T
+    near = S.copy()
+    near[0, 1] += 1e-12
+    for M in (S, near, A, np.eye(3)):
+        assert is_symmetric(M) == np.allclose(M, M.T)

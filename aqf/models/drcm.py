@@ -34,7 +34,7 @@ from scipy.optimize import minimize_scalar
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout
-from ..ud import ud_factor
+from ..ud import is_symmetric, ud_factor
 from .drcm4 import _DEGENERATE_SIN, Drcm4
 from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
@@ -101,7 +101,7 @@ class Drcm:
             Pi0 = np.asarray(self.Pi0, dtype=float)
             if x0bar.shape != (n,) or not np.all(np.isfinite(x0bar)):
                 raise InputError(f"x0bar must be {n} finite numbers, got shape {x0bar.shape}", field="x0bar")
-            if Pi0.shape != (n, n) or not np.all(np.isfinite(Pi0)) or not np.allclose(Pi0, Pi0.T):
+            if Pi0.shape != (n, n) or not np.all(np.isfinite(Pi0)) or not is_symmetric(Pi0):
                 raise InputError(f"Pi0 must be a finite symmetric {n}x{n} matrix", field="Pi0")
             ud_factor(Pi0, name="Pi0")  # raises NotPositiveDefiniteError
             x0bar.setflags(write=False)

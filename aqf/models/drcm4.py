@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout, check_theta
 from ..quantisation import R_MIN, noise_floor
-from ..ud import ud_factor
+from ..ud import is_symmetric, ud_factor
 from .prior import LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
 __all__ = ["Drcm4", "PRIORS"]
@@ -147,7 +147,7 @@ class Drcm4:
             Pi0 = np.asarray(self.Pi0, dtype=float)
             if x0bar.shape != (4,) or not np.all(np.isfinite(x0bar)):
                 raise InputError(f"x0bar must be 4 finite numbers, got shape {x0bar.shape}", field="x0bar")
-            if Pi0.shape != (4, 4) or not np.all(np.isfinite(Pi0)) or not np.allclose(Pi0, Pi0.T):
+            if Pi0.shape != (4, 4) or not np.all(np.isfinite(Pi0)) or not is_symmetric(Pi0):
                 raise InputError("Pi0 must be a finite symmetric 4x4 matrix", field="Pi0")
             ud_factor(Pi0, name="Pi0")  # raises NotPositiveDefiniteError
             x0bar.setflags(write=False)
