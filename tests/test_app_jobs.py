@@ -244,6 +244,31 @@ def test_a_result_stored_as_summary_and_compact_arrays_reads_back_exactly():
     assert join_result({"n": 3}, None) == {"n": 3}
 
 
+def test_packed_arrays_read_back_bit_for_bit_and_blobs_of_the_earlier_layout_still_read():
+    """The byte planes give back every value's bits (NaN, signed zeros, subnormals
+    included); a blob written as values one after the other (a bare list for header)
+    reads as before."""
+    import json
+    import struct
+    import zlib
+
+    from app.store.sql import pack_arrays, unpack_arrays
+
+    rng = np.random.default_rng(5)
+    arrays = {"a": 36.6 + rng.normal(size=577), "b": np.array([np.nan, -0.0, 0.0, 5e-324, -np.inf, 1e308]),
+              "empty": np.empty(0)}
+    back = unpack_arrays(pack_arrays(arrays))
+    assert list(back) == list(arrays)
+    for name, a in arrays.items():
+        assert back[name].dtype == float and back[name].tobytes() == a.astype("<f8").tobytes()
+    assert unpack_arrays(pack_arrays({})) == {}
+    header = json.dumps([[name, a.size] for name, a in arrays.items()]).encode()
+    earlier = zlib.compress(struct.pack("<I", len(header)) + header
+                            + b"".join(a.astype("<f8").tobytes() for a in arrays.values()), 1)
+    for name, a in unpack_arrays(earlier).items():
+        assert a.tobytes() == arrays[name].astype("<f8").tobytes()
+
+
 @pytest.mark.parametrize("cfg", [{}, {"noise": "fixed", "timezone": "Europe/Berlin"}, {"method": "mle"}])
 def test_the_workers_stored_result_is_the_document_split(cfg):
     """What the workers run (run_job_stored: no sample times, arrays as arrays) is run_job split."""

@@ -187,12 +187,19 @@ def _decode_cursor(cursor: str) -> tuple[datetime, str]:
         raise InvalidCursor("malformed cursor") from e
 
 
+#: The layout of a blob written by :func:`pack_arrays` (in its header); a blob whose header
+#: is a bare list of names was written before the values were byte-shuffled.
+ARRAYS_LAYOUT = "float64-byte-planes"
+
+
 def pack_arrays(arrays: dict[str, Any]) -> bytes:
     """Named 1-d float arrays -> one blob: a JSON header of names and lengths, then the values.
 
     Values are little-endian float64 (NaN for a missing value, as numpy reads None), so the
-    arrays read back are exactly the computed ones. zlib level 1: of a one-day result it
-    keeps 76 % of the bytes in 0.6 ms, where level 6 keeps 75 % in 1.4 ms.
+    arrays read back are exactly the computed ones. They are stored as byte planes (the
+    k-th byte of every value, then the (k+1)-th: the sign and exponent bytes of a day's
+    temperatures repeat), then zlib level 1: of a one-day result that keeps 66 % of the
+    bytes in 0.4 ms, where zlib alone at level 1 kept 77 % in 0.6 ms.
     """
     import numpy as np
 
@@ -200,21 +207,30 @@ def pack_arrays(arrays: dict[str, Any]) -> bytes:
     for name, values in arrays.items():
         a = np.asarray(values, dtype="<f8").ravel()
         names.append([name, int(a.size)])
-        parts.append(a.tobytes())
-    header = json.dumps(names).encode()
-    return zlib.compress(struct.pack("<I", len(header)) + header + b"".join(parts), 1)
+        parts.append(a)
+    header = json.dumps({"layout": ARRAYS_LAYOUT, "arrays": names}).encode()
+    values = np.concatenate(parts) if parts else np.empty(0, dtype="<f8")
+    planes = values.view(np.uint8).reshape(-1, 8).T.tobytes()
+    return zlib.compress(struct.pack("<I", len(header)) + header + planes, 1)
 
 
 def unpack_arrays(blob: bytes) -> dict[str, Any]:
+    """The arrays of :func:`pack_arrays` (also of a blob written before the byte planes)."""
     import numpy as np
 
     raw = zlib.decompress(blob)
     (n,) = struct.unpack_from("<I", raw)
-    names = json.loads(raw[4:4 + n])
-    out, pos = {}, 4 + n
+    header = json.loads(raw[4:4 + n])
+    if isinstance(header, list):  # values one after the other, not in planes
+        names, values = header, np.frombuffer(raw, dtype="<f8", offset=4 + n)
+    else:
+        names = header["arrays"]
+        planes = np.frombuffer(raw, dtype=np.uint8, offset=4 + n).reshape(8, -1)
+        values = np.ascontiguousarray(planes.T).view("<f8").ravel()
+    out, pos = {}, 0
     for name, size in names:
-        out[name] = np.frombuffer(raw, dtype="<f8", count=size, offset=pos).astype(float)
-        pos += 8 * size
+        out[name] = values[pos:pos + size].astype(float)
+        pos += size
     return out
 
 
