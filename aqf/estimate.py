@@ -204,7 +204,8 @@ def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
         days = day_rows(problem.model, sm, problem.z, tau=float(tau), start=start, tz=tz)
     N = problem.z.shape[0]
     overall_std = math.sqrt(linear_functional_variance(sm, np.full(N, 1.0 / N), readout.daily_mean))
-    mean, mean_std = _component(readout.daily_mean, sm.state, sm.covariance)
+    covariance = sm.covariance  # a property that multiplies the factors out: once
+    mean, mean_std = _component(readout.daily_mean, sm.state, covariance)
     return {
         "smoothed_curve": sm.state @ system.H[0],
         "smoothed_circadian": None if readout.circadian is None else sm.state @ readout.circadian,
@@ -213,7 +214,7 @@ def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
         "smoothed_daily_mean_overall": float(np.mean(mean)),
         "smoothed_daily_mean_overall_std": overall_std,
         "smoothed_state": sm.state,
-        "smoothed_covariance": sm.covariance,
+        "smoothed_covariance": covariance,
         "days": days,
     }
 

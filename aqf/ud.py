@@ -68,6 +68,12 @@ def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -
     off_diagonal = P - np.diag(np.diag(P))
     if n and not (np.any(off_diagonal) or np.any(np.signbit(off_diagonal))):  # every one +0.0
         return _diagonal_factors(P, scale, name=name, allow_singular=allow_singular)
+    return _recursion_factors(P, scale, name=name, allow_singular=allow_singular)
+
+
+def _recursion_factors(P: np.ndarray, scale: float, *, name: str, allow_singular: bool) -> UDFactors:
+    """The recursion of :func:`ud_factor` (its Notes), column by column from the last."""
+    n = P.shape[0]
     U = np.eye(n)
     d = np.zeros(n)
     for j in range(n - 1, -1, -1):

@@ -292,3 +292,65 @@ def test_the_workers_stored_result_is_the_document_split(cfg):
     assert split_result(stored, series) is stored
     assert join_result(json.loads(json.dumps(stored.summary)), unpack_arrays(pack_arrays(stored.arrays))) == doc
 
+
+
+def _per_sample_day_bounds(start, tau, N, zone):
+    """The runs of one local date read off every sample's date (what day_bounds shortcuts)."""
+    from aqf.days import local_dates
+
+    dates = local_dates(start, tau, N, zone)
+    bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
+    return bounds, [dates[lo] for lo in bounds[:-1]]
+
+
+def _without_shortcuts(monkeypatch):
+    """The general paths in place of the loop-free ones: the UD recursion for a diagonal
+    matrix, allclose for a prior's symmetry, every sample's date for the day bounds."""
+    import aqf.days
+    import aqf.models.drcm
+    import aqf.models.drcm4
+    import aqf.ud
+
+    monkeypatch.setattr(aqf.ud, "_diagonal_factors", aqf.ud._recursion_factors)
+    for module in (aqf.models.drcm, aqf.models.drcm4):
+        monkeypatch.setattr(module, "is_symmetric", lambda P: bool(np.allclose(P, P.T)))
+    monkeypatch.setattr(aqf.days, "day_bounds", _per_sample_day_bounds)
+
+
+_SHORTCUT_CASES = [  # (config, samples, gaps, start, seed)
+    ({"noise": "fixed", "R": 0.125**2}, 288, (), START, 31),
+    ({}, 288, (), START, 32),  # R estimated
+    ({"noise": "fixed", "prior": "paper", "u_star": 36.6}, 288, (), START, 33),
+    ({"noise": "fixed", "prior": "diffuse"}, 288, ((30, 41), (200, 203)), START, 34),
+    ({"timezone": "Europe/Berlin", "identification_window": "first 24 h"}, 864, (),
+     datetime(2026, 3, 28, tzinfo=timezone(timedelta(hours=1))), 35),  # three days across the change
+    ({"noise": "fixed"}, 576, ((100, 130),), datetime(2024, 6, 1, 21, 40, tzinfo=timezone(timedelta(hours=-3.5))), 36),
+]
+
+
+@pytest.mark.parametrize("cfg,n,gaps,start,seed", _SHORTCUT_CASES)
+def test_the_job_document_is_the_same_without_the_loop_free_shortcuts(monkeypatch, cfg, n, gaps, start, seed):
+    """The shortcuts of the job's cost (a diagonal UD factor without the recursion, a
+    symmetry tried by equality first, the day bounds by bisection in a fixed offset) give
+    the same result document, compared as JSON text (floats by repr: bit for bit), the
+    stored form through the store's packing included."""
+    from app.domain.jobs import run_job_stored
+    from app.domain.results import join_result
+    from app.store.sql import pack_arrays, unpack_arrays
+
+    values: list = simulated(seed=seed, n=n)
+    for lo, hi in gaps:
+        values[lo:hi] = [None] * (hi - lo)
+    series = parse_series_json(series_json(values, start=start), tolerance=0.1)
+    config = parse_config_json(cfg)
+
+    def documents():
+        stored = run_job_stored(series, config)
+        back = join_result(json.loads(json.dumps(stored.summary)), unpack_arrays(pack_arrays(stored.arrays)))
+        return [json.dumps(d, sort_keys=True, allow_nan=False) for d in (run_job(series, config), back)]
+
+    fast = documents()
+    with monkeypatch.context() as m:
+        _without_shortcuts(m)
+        general = documents()
+    assert fast == general and fast[0] == fast[1]

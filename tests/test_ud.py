@@ -117,28 +117,33 @@ def test_ud_rejects_bad_input(P):
     ([1.0, -1e-3, 3.0, 0.0], True),
 ])
 def test_ud_of_a_diagonal_matrix_is_the_loops(diagonal, allow_singular):
-    """A diagonal P takes the loop-free path: the same d bit for bit, U = I and the same
-    refusal as the loop, which a -0.0 off the diagonal forces (and as the compiled kernel)."""
+    """A diagonal P takes the loop-free path: the recursion's d and U bit for bit and its
+    refusal, word for word (and the compiled kernel's answer)."""
     from aqf._kernels import _ud_factor
+    from aqf.ud import _recursion_factors
 
     P = np.diag(diagonal)
-    loop_P = P.copy()
-    loop_P[0, -1] = loop_P[-1, 0] = -0.0
+    scale = max(float(np.max(np.abs(diagonal))), np.finfo(float).tiny)
+    U_k, d_k = np.empty_like(P), np.empty(len(diagonal))
     try:
-        U_loop, d_loop = ud_factor(loop_P, allow_singular=allow_singular)
+        U_loop, d_loop = _recursion_factors(P, scale, name="P", allow_singular=allow_singular)
     except NotPositiveDefiniteError as e:
         with pytest.raises(NotPositiveDefiniteError) as fast:
             ud_factor(P, allow_singular=allow_singular)
         assert str(fast.value) == str(e)
-        assert not _ud_factor(P, np.empty_like(P), np.empty(len(diagonal)), allow_singular)
+        assert not _ud_factor(P, U_k, d_k, allow_singular)
         return
     U, d = ud_factor(P, allow_singular=allow_singular)
-    assert d.tobytes() == d_loop.tobytes()
-    np.testing.assert_array_equal(U, U_loop)  # equal up to the sign of a zero
-    assert U.tobytes() == np.eye(len(diagonal)).tobytes()
-    U_k, d_k = np.empty_like(P), np.empty(len(diagonal))
+    assert d.tobytes() == d_loop.tobytes() and U.tobytes() == U_loop.tobytes()
     assert _ud_factor(P, U_k, d_k, allow_singular)
     assert d_k.tobytes() == d.tobytes() and U_k.tobytes() == U.tobytes()
+
+
+def test_a_signed_zero_off_the_diagonal_takes_the_recursion():
+    P = np.diag([2.0, 3.0])
+    P[0, 1] = P[1, 0] = -0.0
+    U, d = ud_factor(P)
+    assert np.signbit(U[0, 1]) and d.tolist() == [2.0, 3.0]
 
 
 def test_is_symmetric_is_allclose():
