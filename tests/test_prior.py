@@ -108,3 +108,22 @@ def test_auto_prior_makes_identification_invariant_to_level_and_phase(method):
     a = aqf.identify(aqf.Drcm4(), z, method=method)
     b = aqf.identify(aqf.Drcm4(), z2, method=method)
     np.testing.assert_allclose(b.theta, a.theta, rtol=1e-5)
+
+
+@pytest.mark.parametrize("R", [0.125**2, "estimate"])
+def test_the_estimate_prior_is_the_filter_prior_with_the_diffuse_covariance(R):
+    """prior_for("estimate") of "auto" is prior_for("aqf") with Pi0 = diag(1, 1, 1, 4) and the
+    stationary deviation, every field and array bit for bit (made in one step)."""
+    from dataclasses import fields, replace
+
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=12)
+    z[40:52] = np.nan
+    model = aqf.Drcm4(R=R)
+    expected = replace(model.prior_for("aqf", z), Pi0=np.diag([1.0, 1.0, 1.0, 4.0]), stationary_deviation=True)
+    got = model.prior_for("estimate", z)
+    for f in fields(got):
+        a, b = getattr(got, f.name), getattr(expected, f.name)
+        if isinstance(a, np.ndarray):
+            assert a.tobytes() == b.tobytes(), f.name
+        else:
+            assert a == b, f.name

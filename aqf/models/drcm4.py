@@ -276,10 +276,9 @@ class Drcm4:
             Pi0 = _DIFFUSE_PI0.copy()
         else:
             x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R)
-        resolved = replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
-        if self.prior == "auto" and purpose == "estimate":
-            return replace(resolved, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
-        return resolved
+        if self.prior == "auto" and purpose == "estimate":  # the cosinor mean, the diffuse covariance
+            return replace(self, prior="explicit", x0bar=x0bar, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
+        return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
 
     # -- the system of eq. 3-5 ----------------------------------------------------------
     def system(self, theta: np.ndarray) -> LqgSystem:
