@@ -294,18 +294,11 @@ def test_the_workers_stored_result_is_the_document_split(cfg):
 
 
 
-def _per_sample_day_bounds(start, tau, N, zone):
-    """The runs of one local date read off every sample's date (what day_bounds shortcuts)."""
-    from aqf.days import local_dates
-
-    dates = local_dates(start, tau, N, zone)
-    bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
-    return bounds, [dates[lo] for lo in bounds[:-1]]
-
-
 def _without_shortcuts(monkeypatch):
     """The general paths in place of the loop-free ones: the UD recursion for a diagonal
     matrix, allclose for a prior's symmetry, every sample's date for the day bounds."""
+    from reference.calendar import day_bounds_sample_by_sample
+
     import aqf.days
     import aqf.models.drcm
     import aqf.models.drcm4
@@ -314,7 +307,7 @@ def _without_shortcuts(monkeypatch):
     monkeypatch.setattr(aqf.ud, "_diagonal_factors", aqf.ud._recursion_factors)
     for module in (aqf.models.drcm, aqf.models.drcm4):
         monkeypatch.setattr(module, "is_symmetric", lambda P: bool(np.allclose(P, P.T)))
-    monkeypatch.setattr(aqf.days, "day_bounds", _per_sample_day_bounds)
+    monkeypatch.setattr(aqf.days, "day_bounds", day_bounds_sample_by_sample)
 
 
 _SHORTCUT_CASES = [  # (config, samples, gaps, start, seed)

@@ -18,6 +18,7 @@ import pytest
 
 import aqf
 from constants import THETA_TRUE, U_STAR
+from reference.calendar import day_bounds_sample_by_sample
 from reference.rts import joint_covariance
 from reference.systems import rel_err
 from tolerances import RTOL_SMOOTHER
@@ -109,15 +110,6 @@ def test_an_unknown_zone_is_an_input_error():
     assert err.value.field == "tz"
 
 
-def _bounds_sample_by_sample(start, tau, N, zone):
-    """The runs of one local date read off every sample's date (the definition)."""
-    from aqf.days import local_dates
-
-    dates = local_dates(start, tau, N, zone)
-    bounds = [0] + [t for t in range(1, N) if dates[t] != dates[t - 1]] + [N]
-    return bounds, [dates[lo] for lo in bounds[:-1]]
-
-
 @pytest.mark.parametrize("start", [
     datetime(2026, 3, 1, tzinfo=timezone.utc),
     datetime(2026, 3, 1, 23, 57, 30, 250, tzinfo=timezone(timedelta(hours=-3, minutes=-30))),
@@ -132,7 +124,7 @@ def test_day_bounds_by_bisection_equal_the_dates_of_every_sample(start, tau, N):
     from aqf.days import day_bounds, resolve_zone
 
     zone = resolve_zone(start, None)
-    assert day_bounds(start, tau, N, zone) == _bounds_sample_by_sample(start, tau, N, zone)
+    assert day_bounds(start, tau, N, zone) == day_bounds_sample_by_sample(start, tau, N, zone)
 
 
 def test_day_bounds_in_an_iana_zone_read_every_sample():
@@ -140,4 +132,4 @@ def test_day_bounds_in_an_iana_zone_read_every_sample():
     from aqf.days import day_bounds
 
     start = datetime(2026, 10, 24, 21, 0, tzinfo=BERLIN)
-    assert day_bounds(start, 5.0, 900, BERLIN) == _bounds_sample_by_sample(start, 5.0, 900, BERLIN)
+    assert day_bounds(start, 5.0, 900, BERLIN) == day_bounds_sample_by_sample(start, 5.0, 900, BERLIN)
