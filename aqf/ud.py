@@ -56,7 +56,8 @@ def ud_factor(P: np.ndarray, *, name: str = "P", allow_singular: bool = False) -
     Notes
     -----
     For j = n-1, ..., 0:  d_j = P_jj - sum_{k>j} d_k U_jk^2 and, for i < j,
-    U_ij = (P_ij - sum_{k>j} d_k U_ik U_jk) / d_j.
+    U_ij = (P_ij - sum_{k>j} d_k U_ik U_jk) / d_j. A diagonal P (every off-diagonal entry
+    +0.0: the priors, Q and R of the 4dDRCM) gives the recursion's values without running it.
     """
     P = np.asarray(P, dtype=float)
     if P.ndim != 2 or P.shape[0] != P.shape[1]:
