@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError, ParameterDomainError, UnobservableError
 from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout, check_theta
 from ..quantisation import R_MIN, noise_floor
-from ..ud import ud_factor
+from ..ud import is_symmetric, ud_factor
 from .prior import LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
 
 __all__ = ["Drcm4", "PRIORS"]
@@ -147,7 +147,7 @@ class Drcm4:
             Pi0 = np.asarray(self.Pi0, dtype=float)
             if x0bar.shape != (4,) or not np.all(np.isfinite(x0bar)):
                 raise InputError(f"x0bar must be 4 finite numbers, got shape {x0bar.shape}", field="x0bar")
-            if Pi0.shape != (4, 4) or not np.all(np.isfinite(Pi0)) or not np.allclose(Pi0, Pi0.T):
+            if Pi0.shape != (4, 4) or not np.all(np.isfinite(Pi0)) or not is_symmetric(Pi0):
                 raise InputError("Pi0 must be a finite symmetric 4x4 matrix", field="Pi0")
             ud_factor(Pi0, name="Pi0")  # raises NotPositiveDefiniteError
             x0bar.setflags(write=False)
@@ -276,10 +276,9 @@ class Drcm4:
             Pi0 = _DIFFUSE_PI0.copy()
         else:
             x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R)
-        resolved = replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
-        if self.prior == "auto" and purpose == "estimate":
-            return replace(resolved, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
-        return resolved
+        if self.prior == "auto" and purpose == "estimate":  # the cosinor mean, the diffuse covariance
+            return replace(self, prior="explicit", x0bar=x0bar, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
+        return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
 
     # -- the system of eq. 3-5 ----------------------------------------------------------
     def system(self, theta: np.ndarray) -> LqgSystem:
