@@ -100,3 +100,11 @@ SCALE_ROOT_LOG_TOL = 1e-4
 #: for one chi-square(1) (density 0.030 at 3.84) and 0.026 for the maximum of six (density
 #: 0.027 at 6.96); 0.1 is four of them.
 THRESHOLD_QUANTILE_ATOL = 0.1
+
+#: Epoch seconds read from an RFC 3339 or local time with a decimal fraction vs the exact
+#: rational value of the text: the fraction's digits (at most nine) are summed in float64
+#: (below 1e-15 s of error, so 1e-14 s covers it), the sum is added to the whole seconds and
+#: the UTC offset subtracted: two roundings to the float64 grid of the result, at most one
+#: ulp each. Times without a fraction are exact integers and must be equal.
+ULPS_TIMESTAMP = 2
+ATOL_TIMESTAMP_FRACTION = 1e-14

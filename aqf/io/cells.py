@@ -14,11 +14,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["TextColumn", "ByteColumn", "split_ascii", "column_of"]
+__all__ = ["TextColumn", "ByteColumn", "split_ascii", "column_of", "position_major"]
 
 #: Line breaks of str.splitlines other than \n and \r\n: a file with one is split the general way.
 _OTHER_BREAKS = (b"\x0b", b"\x0c", b"\x1c", b"\x1d", b"\x1e")
 _DIGIT_MAX = 15  # digits of an integer mantissa read exactly into a float64 (10**15 < 2**53)
+_TRANSPOSE_ROWS = 1 << 16  # rows per block of position_major: a block of 20-byte cells is 1.3 MB
 
 
 class TextColumn(Sequence):
@@ -37,13 +38,14 @@ class TextColumn(Sequence):
         return np.fromiter(map(len, self.strings), dtype=np.int64, count=len(self.strings))
 
     def codes(self, rows: np.ndarray, length: int) -> np.ndarray | None:
-        """(len(rows), length) uint8 codes of the cells ``rows`` (all ``length`` long); None if one is not ASCII."""
+        """(len(rows), length) uint8 codes of the cells ``rows`` (all ``length`` long), each position
+        contiguous; None if one is not ASCII."""
         chosen = self.strings if len(rows) == len(self.strings) else [self.strings[i] for i in rows]
         try:
             blob = "".join(chosen).encode("ascii")
         except UnicodeEncodeError:
             return None
-        return np.frombuffer(blob, dtype=np.uint8).reshape(len(chosen), length)
+        return position_major(np.frombuffer(blob, dtype=np.uint8).reshape(len(chosen), length))
 
     def as_list(self) -> list[str]:
         return self.strings
@@ -74,13 +76,14 @@ class ByteColumn(Sequence):
 
     def codes(self, rows: np.ndarray, length: int) -> np.ndarray:
         """(len(rows), length) uint8 codes of the cells ``rows`` (all ``length`` long), each
-        position contiguous (the readers take them a position at a time)."""
-        out = np.empty((length, len(rows)), dtype=np.uint8)
-        at = self.starts[rows]
-        for p in range(length):  # one gather per position: no (rows x length) index array
-            np.take(self.buf, at, out=out[p])
-            at += 1
-        return out.T
+        position contiguous (the readers take them a position at a time).
+
+        The cells are gathered whole, as items of ``length`` bytes of a view of the text that
+        starts one at every byte (one gather, not one per position), then turned position-major.
+        """
+        cells = np.ndarray((len(self.buf) - length + 1,), dtype=f"V{length}", buffer=self.buf, strides=(1,))
+        gathered = cells[self.starts[rows]].view(np.uint8).reshape(len(rows), length)
+        return position_major(gathered)
 
     def runs(self) -> list[tuple[str, int, int]]:
         """(cell, first row, length) of each run of equal consecutive cells."""
@@ -127,6 +130,16 @@ class ByteColumn(Sequence):
             values[group[ok]] = mantissa[ok] / scale
             read[group[ok]] = True
         return values, read
+
+
+def position_major(codes: np.ndarray) -> np.ndarray:
+    """``codes`` (rows x positions) with each position's column contiguous in memory (a view of
+    a positions x rows array), transposed in blocks of rows that stay in the cache."""
+    rows, length = codes.shape
+    out = np.empty((length, rows), dtype=codes.dtype)
+    for a in range(0, rows, _TRANSPOSE_ROWS):
+        out[:, a:a + _TRANSPOSE_ROWS] = codes[a:a + _TRANSPOSE_ROWS].T
+    return out.T
 
 
 def column_of(cells) -> TextColumn | ByteColumn:

@@ -31,8 +31,6 @@ _RFC3339 = re.compile(r"(\d{4})-(\d{2})-(\d{2})[Tt](\d{2}):(\d{2}):(\d{2})(\.\d{
 _LOCAL = re.compile(r"(\d{4})-(\d{2})-(\d{2})[Tt ](\d{2}):(\d{2})(?::(\d{2})(\.\d{1,9})?)?", re.ASCII)
 _EPOCH = re.compile(r"[+-]?\d+(\.\d*)?")
 
-_DAYS_IN_MONTH = np.array([0, 31, 29, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31])
-
 
 @dataclass(frozen=True)
 class ParsedTimes:
@@ -89,59 +87,104 @@ def _days_from_civil(y, m, d):
     return era * 146097 + doe - 719468
 
 
-def _valid_date_time(y, mo, d, h, mi, s):
-    leap = ((y % 4 == 0) & (y % 100 != 0)) | (y % 400 == 0)
-    dim = _DAYS_IN_MONTH[np.clip(mo, 0, 12)] - ((mo == 2) & ~leap)
-    return (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= dim) & (h <= 23) & (mi <= 59) & (s <= 59) & (y >= 1)
+def _days_of_dates(y: np.ndarray, mo: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Days since 1970-01-01 of the dates y-mo-d and whether each is a date of the calendar.
 
-
-def _fields_of_group(codes: np.ndarray, template: re.Match):
-    """Read the numeric groups of equally laid-out ASCII strings as integer columns.
-
-    ``codes`` is the (n, length) uint8 matrix of the strings. Returns (ok, columns): ``ok``
-    marks the rows whose non-digit characters equal the template's and whose digit positions
-    hold digits; ``columns[g]`` is group g as integer (int32: the groups have at most four
-    digits; a fraction group as float seconds, a sign group as +1/-1), None if the template
-    lacks it.
+    The first day of every month from January of the smallest year to December of the largest
+    is computed once (:func:`_days_from_civil`, at most 12 x 10 000 months); a date is the first
+    day of its month plus ``d - 1``, valid when ``1 <= mo <= 12``, ``1 <= d <=`` the month's
+    length (the difference of two firsts: leap Februaries included) and ``y >= 1``.
     """
-    length = len(template.string)
-    numeric = np.zeros(length, dtype=bool)
-    spans = []
+    if not len(y):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+    first_year = int(y.min())
+    years = np.arange(first_year, int(y.max()) + 2)
+    firsts = _days_from_civil(np.repeat(years, 12), np.tile(np.arange(1, 13), len(years)), 1)[:-11]
+    lengths = np.diff(firsts)
+    month = (y - first_year) * 12 + np.clip(mo, 1, 12).astype(np.int32) - 1
+    valid = (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= lengths[month]) & (y >= 1)
+    return firsts[month] + d.astype(np.int64) - 1, valid
+
+
+def _layout_digits(codes: np.ndarray, template: re.Match) -> tuple[np.ndarray, dict]:
+    """Which equally long ASCII strings share the layout of ``template``, and their digits.
+
+    ``codes`` is the (n, length) uint8 matrix of the strings. Returns (ok, digits): ``ok``
+    marks the rows whose characters outside the numeric groups (separators, ``T``, ``Z``,
+    the offset's sign) equal the template's and whose digit positions hold ASCII digits;
+    ``digits[p]`` is the digit value (uint8) at each digit position ``p``.
+    """
+    numeric = np.zeros(len(template.string), dtype=bool)
     for g in range(1, template.re.groups + 1):
         a, b = template.span(g)
-        spans.append((a, b))
-        if a >= 0:
-            text = template.group(g)
-            if text[0] == ".":
-                numeric[a + 1:b] = True
-            elif text.isdigit():
-                numeric[a:b] = True
-    tmpl_codes = np.frombuffer(template.string.encode("ascii"), dtype=np.uint8)
-    fixed = np.flatnonzero(~numeric)
-    ok = np.ones(len(codes), dtype=bool)
-    for p in fixed:
-        ok &= codes[:, p] == tmpl_codes[p]
-    for p in np.flatnonzero(numeric):
-        ok &= (codes[:, p] - 48).astype(np.uint8) <= 9
-    columns = []
-    for g, (a, b) in enumerate(spans, start=1):
-        if a < 0:
-            columns.append(None)
-            continue
         text = template.group(g)
-        if text[0] == ".":
-            value = np.zeros(len(codes))
-            for k, p in enumerate(range(a + 1, b)):
-                value += (codes[:, p].astype(np.float64) - 48.0) * 10.0 ** -(k + 1)
-            columns.append(value)
-        elif text.isdigit():  # at most 4 digits: int32 (half the memory traffic of int64)
-            value = np.zeros(len(codes), dtype=np.int32)
-            for p in range(a, b):
-                value = value * 10 + (codes[:, p].astype(np.int32) - 48)
-            columns.append(value)
-        else:  # Z or a sign
-            columns.append(np.where(codes[:, a] == ord("-"), -1, 1))
-    return ok, columns
+        if a >= 0 and text[0] == ".":
+            numeric[a + 1:b] = True
+        elif a >= 0 and text.isdigit():
+            numeric[a:b] = True
+    ok = np.ones(len(codes), dtype=bool)
+    digits = {}
+    for p, char in enumerate(template.string.encode("ascii")):
+        if numeric[p]:
+            digits[p] = codes[:, p] ^ np.uint8(48)  # '0'..'9' -> 0..9, every other byte above 9
+            ok &= digits[p] <= 9
+        else:
+            ok &= codes[:, p] == char
+    return ok, digits
+
+
+def _number(digits: dict, span: tuple[int, int]) -> np.ndarray:
+    """The unsigned integer written by the digits at positions ``span`` (uint8 up to two digits, else int32)."""
+    a, b = span
+    if b - a <= 2:
+        return digits[a] * np.uint8(10) + digits[a + 1] if b - a == 2 else digits[a]
+    value = np.zeros(len(digits[a]), dtype=np.int32)
+    for p in range(a, b):
+        value = value * 10 + digits[p]
+    return value
+
+
+def _fraction(digits: dict, span: tuple[int, int], n: int) -> np.ndarray | float:
+    """Seconds of a fraction group ``.ddd`` at ``span`` (0.0 without one): sum of d_k 10**-k."""
+    a, b = span
+    if a < 0:
+        return 0.0
+    value = np.zeros(n)
+    for k, p in enumerate(range(a + 1, b)):
+        value += digits[p].astype(np.float64) * 10.0 ** -(k + 1)
+    return value
+
+
+def _times_of_layout(digits: dict, template: re.Match, n: int, with_offset: bool):
+    """(seconds, offset minutes, valid) of ``n`` strings laid out as ``template`` (their digits
+    from :func:`_layout_digits`).
+
+    Wall seconds ``86400 days + 3600 h + 60 min + s + fraction``; with an offset ``+hh:mm`` of
+    sign sigma the UTC seconds are the wall seconds minus ``60 sigma (60 hh + mm)``. Valid: a
+    date of the calendar (:func:`_days_of_dates`), ``h <= 23``, ``min <= 59``, ``s <= 59``,
+    offset ``hh <= 23``, ``mm <= 59``.
+    """
+    y, mo, d, h, mi = (_number(digits, template.span(g)) for g in range(1, 6))
+    s = _number(digits, template.span(6)) if template.start(6) >= 0 else np.zeros(n, dtype=np.uint8)
+    days, valid = _days_of_dates(y, mo, d)
+    valid &= (h <= 23) & (mi <= 59) & (s <= 59)
+    clock = h.astype(np.int32) * 3600 + mi.astype(np.int32) * 60 + s
+    wall = (days * 86400 + clock).astype(float) + _fraction(digits, template.span(7), n)
+    if not with_offset or template.start(8) >= 0:  # a wall time, or Z
+        return wall, np.zeros(n), valid
+    oh, om = _number(digits, template.span(10)), _number(digits, template.span(11))
+    valid &= (oh <= 23) & (om <= 59)
+    sign = -1 if template.group(9) == "-" else 1  # a fixed character of the layout: one sign for all rows
+    offset = sign * (oh.astype(np.int32) * 60 + om).astype(float)
+    return wall - offset * 60.0, offset, valid
+
+
+def _by_length(lengths: np.ndarray) -> list[np.ndarray]:
+    """The rows grouped by length, ascending within each group (one group: no sort)."""
+    if not len(lengths) or lengths.min() == lengths.max():
+        return [np.arange(len(lengths))]
+    order = np.argsort(lengths, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(lengths[order])) + 1)
 
 
 def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
@@ -151,10 +194,7 @@ def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
     seconds = np.full(n, np.nan)
     offsets = np.full(n, np.nan)
     bad: list[tuple[int, str]] = []
-    lengths = column.lengths()
-    order = np.argsort(lengths, kind="stable")
-    bounds = np.flatnonzero(np.diff(lengths[order])) + 1
-    for group in np.split(order, bounds):
+    for group in _by_length(column.lengths()):
         remaining = group
         while len(remaining):
             first = column[int(remaining[0])]
@@ -164,32 +204,28 @@ def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
                 _parse_one(column, int(remaining[0]), pattern, with_offset, seconds, offsets, bad)
                 remaining = remaining[1:]
                 continue
-            ok, cols = _fields_of_group(codes, template)
+            ok, digits = _layout_digits(codes, template)
             every = bool(ok.all())
-            cols = [c if c is None or every else c[ok] for c in cols]
-            idx = remaining[ok]
-            y, mo, d, h, mi = cols[:5]
-            s = cols[5] if cols[5] is not None else np.zeros(len(idx), dtype=np.int64)
-            valid = _valid_date_time(y, mo, d, h, mi, s)
-            if with_offset:
-                if cols[7] is not None:  # Z
-                    off = np.zeros(len(idx))
-                else:
-                    oh, om = cols[9], cols[10]
-                    valid &= (oh <= 23) & (om <= 59)
-                    off = cols[8] * (oh * 60 + om).astype(float)
-            else:
-                off = np.zeros(len(idx))
-            frac = cols[6] if cols[6] is not None else 0.0
-            days = _days_from_civil(y, mo, d).astype(np.int64)
-            secs = (days * 86400 + h * 3600 + mi * 60 + s).astype(float) + frac
-            seconds[idx[valid]] = (secs - off * 60.0)[valid]
-            offsets[idx[valid]] = off[valid]
-            for i in idx[~valid]:
+            rows = remaining if every else remaining[ok]
+            if not every:
+                digits = {p: v[ok] for p, v in digits.items()}
+            utc, offset, valid = _times_of_layout(digits, template, len(rows), with_offset)
+            _put(seconds, offsets, rows, utc, offset, valid)
+            for i in rows[~valid]:
                 bad.append((int(i), f"{column[int(i)]!r} is not a valid calendar date and time"))
             remaining = remaining[~ok]
     bad.sort()
     return seconds, offsets, bad
+
+
+def _put(seconds: np.ndarray, offsets: np.ndarray, rows: np.ndarray, utc: np.ndarray, offset: np.ndarray,
+         valid: np.ndarray) -> None:
+    """Write the valid rows' times (``rows`` ascending: as many as the column means all of it)."""
+    if not valid.all():
+        rows, utc, offset = rows[valid], utc[valid], offset[valid]
+    at = slice(None) if len(rows) == len(seconds) else rows
+    seconds[at] = utc
+    offsets[at] = offset
 
 
 def _parse_one(strings, i, pattern, with_offset, seconds, offsets, bad):
