@@ -252,8 +252,8 @@ def values_list(values: Any) -> list[float | None]:
     import numpy as np
 
     out = values.tolist()
-    if np.isnan(values).any():
-        out = [None if v != v else v for v in out]  # NaN is the only value unequal to itself
+    for i in np.flatnonzero(np.isnan(values)).tolist():  # the missing ones only: most series have few
+        out[i] = None
     return out
 
 

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["TextColumn", "ByteColumn", "split_ascii", "column_of", "position_major"]
+__all__ = ["TextColumn", "ByteColumn", "split_ascii", "column_of", "position_major", "groups_by_length"]
 
 #: Line breaks of str.splitlines other than \n and \r\n: a file with one is split the general way.
 _OTHER_BREAKS = (b"\x0b", b"\x0c", b"\x1c", b"\x1d", b"\x1e")
@@ -90,10 +90,15 @@ class ByteColumn(Sequence):
         n = len(self)
         lengths = self.lengths()
         changed = lengths[1:] != lengths[:-1]
-        last = len(self.buf) - 1
-        for p in range(int(lengths.max()) if n else 0):
-            byte = np.where(p < lengths, self.buf[np.minimum(self.starts + p, last)], 0)
-            changed |= byte[1:] != byte[:-1]
+        if n and lengths[0] and lengths.min() == lengths.max():  # ids of one length: their bytes gathered at once
+            codes = self.codes(np.arange(n), int(lengths[0]))
+            for p in range(int(lengths[0])):
+                changed |= codes[1:, p] != codes[:-1, p]
+        else:
+            last = len(self.buf) - 1
+            for p in range(int(lengths.max()) if n else 0):
+                byte = np.where(p < lengths, self.buf[np.minimum(self.starts + p, last)], 0)
+                changed |= byte[1:] != byte[:-1]
         firsts = np.r_[0, np.flatnonzero(changed) + 1] if n else np.zeros(0, dtype=np.int64)
         sizes = np.diff(np.r_[firsts, n])
         return [(self[int(i)], int(i), int(k)) for i, k in zip(firsts, sizes)]
@@ -105,31 +110,46 @@ class ByteColumn(Sequence):
         n = len(self)
         values = np.full(n, np.nan)
         read = np.zeros(n, dtype=bool)
-        lengths = self.lengths()
-        order = np.argsort(lengths, kind="stable")
-        bounds = np.flatnonzero(np.diff(lengths[order])) + 1
-        for group in np.split(order, bounds):
-            length = int(lengths[group[0]])
+        for group in groups_by_length(self.lengths()):
+            length = int(self.ends[group[0]] - self.starts[group[0]])
             if not 1 <= length <= _DIGIT_MAX + 1:
                 continue
-            codes = self.codes(group, length)
             dot = self.text.find(".", int(self.starts[group[0]]), int(self.ends[group[0]]))
             dot = -1 if dot < 0 else dot - int(self.starts[group[0]])
             if length - (dot >= 0) > _DIGIT_MAX or length == (dot >= 0):
                 continue
-            ok = np.ones(len(group), dtype=bool)
-            mantissa = np.zeros(len(group), dtype=np.int64)
-            for p in range(length):
-                if p == dot:
-                    ok &= codes[:, p] == ord(".")
-                    continue
-                digit = codes[:, p].astype(np.int64) - 48
-                ok &= (digit >= 0) & (digit <= 9)
-                mantissa = mantissa * 10 + digit
-            scale = 10.0 ** (length - dot - 1) if dot >= 0 else 1.0
-            values[group[ok]] = mantissa[ok] / scale
-            read[group[ok]] = True
+            codes = self.codes(group, length)
+            digits = [codes[:, p] ^ np.uint8(48) for p in range(length) if p != dot]  # '0'..'9' -> 0..9
+            ok = codes[:, dot] == ord(".") if dot >= 0 else np.ones(len(group), dtype=bool)
+            for digit in digits:
+                ok &= digit <= 9
+            mantissa = _mantissa(digits)
+            if not ok.all():
+                group, mantissa = group[ok], mantissa[ok]
+            values[group] = mantissa / (10.0 ** (length - dot - 1) if dot >= 0 else 1.0)
+            read[group] = True
         return values, read
+
+
+def _mantissa(digits: list[np.ndarray]) -> np.ndarray:
+    """The integers written by the digit columns ``digits`` (most significant first), two
+    digits at a time (a pair in uint8, at most 99); int32 up to nine digits, else int64."""
+    dtype = np.int32 if len(digits) <= 9 else np.int64
+    odd = len(digits) % 2
+    value = digits[0].astype(dtype) if odd else np.zeros(len(digits[0]), dtype=dtype)
+    for a in range(odd, len(digits), 2):
+        value = value * 100 + (digits[a] * np.uint8(10) + digits[a + 1])
+    return value
+
+
+def groups_by_length(lengths: np.ndarray) -> list[np.ndarray]:
+    """The rows grouped by their cell's length, ascending within each group: one group without a sort
+    when all are equally long; else a stable sort of the lengths as small integers (a radix sort)."""
+    if not len(lengths) or lengths.min() == lengths.max():
+        return [np.arange(len(lengths))]
+    small = lengths.astype(np.uint16) if lengths.max() < 2**16 else lengths
+    order = np.argsort(small, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(small[order])) + 1)
 
 
 def position_major(codes: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 import numpy as np
 
 from ..errors import InputError
-from .cells import column_of
+from .cells import column_of, groups_by_length
 
 __all__ = ["ParsedTimes", "parse_times", "dst_notes", "zone_info", "TIME_FORMATS"]
 
@@ -179,14 +179,6 @@ def _times_of_layout(digits: dict, template: re.Match, n: int, with_offset: bool
     return wall - offset * 60.0, offset, valid
 
 
-def _by_length(lengths: np.ndarray) -> list[np.ndarray]:
-    """The rows grouped by length, ascending within each group (one group: no sort)."""
-    if not len(lengths) or lengths.min() == lengths.max():
-        return [np.arange(len(lengths))]
-    order = np.argsort(lengths, kind="stable")
-    return np.split(order, np.flatnonzero(np.diff(lengths[order])) + 1)
-
-
 def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
     """Seconds (wall clock as if UTC, or UTC when the strings carry an offset) and offsets."""
     column = column_of(strings)
@@ -194,7 +186,7 @@ def _parse_layout(strings, pattern: re.Pattern, with_offset: bool):
     seconds = np.full(n, np.nan)
     offsets = np.full(n, np.nan)
     bad: list[tuple[int, str]] = []
-    for group in _by_length(column.lengths()):
+    for group in groups_by_length(column.lengths()):
         remaining = group
         while len(remaining):
             first = column[int(remaining[0])]
