@@ -104,15 +104,15 @@ def run_config(tmp: Path, csv: str, n: int, *, executor: str, broker: str | None
             r = c.post(f"/v1/batches?config_id={cid}&unit=Cel", content=csv, headers={"content-type": "text/csv"})
             t_submit = time.perf_counter() - t0
             assert r.status_code == 202, r.text[:500]
-            out = {"submit_s": t_submit}
+            cpu1 = meter.snapshot()
+            out = {"submit_s": t_submit,
+                   "accept_cpu_s": {k: round(v, 2) for k, v in CpuMeter.between(cpu0, cpu1).items() if v}}
             if submit_only:
                 return out
-            cpu1 = meter.snapshot()
             b = wait_batch(c, r.json()["id"], timeout=3600)
             elapsed = time.perf_counter() - t0
             cpu2 = meter.snapshot()
             out.update(elapsed_s=elapsed, rate=n / elapsed, counts=b["counts"],
-                       accept_cpu_s={k: round(v, 2) for k, v in CpuMeter.between(cpu0, cpu1).items() if v},
                        cpu_ms_per_job={k: round(1e3 * v / n, 2) for k, v in CpuMeter.between(cpu1, cpu2).items()})
             if store != "sqlite":
                 out.update(store_sizes(db, n))
@@ -203,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
                     label = f"accept a {args.submit_subjects}-subject CSV ({len(big) / 1e6:.0f} MB), {executor}, {store}"
                     numbers[label] = res
                     rows.append((label, None, res["submit_s"], ""))
+                    print(f"  {label}: {res['submit_s']:.2f} s; CPU s while accepting: "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in res["accept_cpu_s"].items()), flush=True)
     print("load after:", os.getloadavg())
     print(f"\n{'configuration':58s} {'subject-days/s':>15s} {'vs identify_many':>17s} {'submit s':>9s}  store bytes/subject-day")
     ref = numbers.get("identify_many")
