@@ -176,6 +176,47 @@ def _ud_derivative(U, d, dP, dU, dd, work):
 # The filter: Algorithm 1 (+ Algorithm 2 when sens)
 # ---------------------------------------------------------------------------------------
 @njit(inline="always", nogil=True, error_model="numpy")
+def _factor_inputs(Pi0, Q, R, z, U, d, U_Q, d_Q, U_R, d_R):
+    """The UD factors of Pi0, Q (may be singular) and R into (U, d), (U_Q, d_Q), (U_R, d_R),
+    and whether the series is free of infinities: the kernel status (_OK or the failure)."""
+    if not _ud_factor(Pi0, U, d, False):
+        return _BAD_PI0
+    if not _ud_factor(Q, U_Q, d_Q, True):
+        return _BAD_Q
+    if not _ud_factor(R, U_R, d_R, False):
+        return _BAD_R
+    for t in range(z.shape[0]):
+        for j in range(z.shape[1]):
+            if math.isinf(z[t, j]):
+                return _NONFINITE
+    return _OK
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _constant_blocks(n, m, q, Gamma, U_Q, U_R, d_R, GUQ, URD):
+    """The blocks of the pre-array (eq. 12) that no step changes: GUQ = Gamma U_Q, URD = U_R D_R."""
+    for r in range(n):
+        for c in range(q):
+            acc = 0.0
+            for k in range(c + 1):
+                acc += Gamma[r, k] * U_Q[k, c]
+            GUQ[r, c] = acc
+    for r in range(m):
+        for c in range(m):
+            URD[r, c] = U_R[r, c] * d_R[c]
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _initial_estimate(n, x0bar, U, d, zhat):
+    """zhat0 = (U D)^-1 x0bar by back substitution (U unit upper)."""
+    for r in range(n - 1, -1, -1):
+        acc = x0bar[r]
+        for k in range(r + 1, n):
+            acc -= U[r, k] * d[k] * zhat[k]
+        zhat[r] = acc / (U[r, r] * d[r])
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
 def _filter_core(
     n, m, q, p,
     Phi, Gamma, H, Q, R, x0bar, Pi0,
@@ -191,20 +232,13 @@ def _filter_core(
     # -- UD of Pi0, Q, R and their derivatives (Algorithm 2, steps 1-4) ------------------
     U = np.empty((n, n))
     d = np.empty(n)
-    if not _ud_factor(Pi0, U, d, False):
-        return _BAD_PI0
     U_Q = np.empty((q, q))
     d_Q = np.empty(q)
-    if not _ud_factor(Q, U_Q, d_Q, True):
-        return _BAD_Q
     U_R = np.empty((m, m))
     d_R = np.empty(m)
-    if not _ud_factor(R, U_R, d_R, False):
-        return _BAD_R
-    for t in range(N):
-        for j in range(m):
-            if math.isinf(z[t, j]):
-                return _NONFINITE
+    status = _factor_inputs(Pi0, Q, R, z, U, d, U_Q, d_Q, U_R, d_R)
+    if status != _OK:
+        return status
     pmax = max(p, 1)
     dU = np.zeros((pmax, n, n))
     dd = np.zeros((pmax, n))
@@ -233,12 +267,8 @@ def _filter_core(
 
     # -- constant blocks --------------------------------------------------------------
     GUQ = np.zeros((n, q))  # Gamma U_Q
-    for r in range(n):
-        for c in range(q):
-            acc = 0.0
-            for k in range(c + 1):
-                acc += Gamma[r, k] * U_Q[k, c]
-            GUQ[r, c] = acc
+    URD = np.empty((m, m))  # U_R D_R
+    _constant_blocks(n, m, q, Gamma, U_Q, U_R, d_R, GUQ, URD)
     dGUQ = np.zeros((pmax, n, q))  # dGamma U_Q + Gamma dU_Q
     for i in range(p):
         for r in range(n):
@@ -247,10 +277,6 @@ def _filter_core(
                 for k in range(q):
                     acc += dGamma[i, r, k] * U_Q[k, c] + Gamma[r, k] * dU_Q[i, k, c]
                 dGUQ[i, r, c] = acc
-    URD = np.empty((m, m))  # U_R D_R
-    for r in range(m):
-        for c in range(m):
-            URD[r, c] = U_R[r, c] * d_R[c]
     dURD = np.zeros((pmax, m, m))
     for i in range(p):
         for r in range(m):
@@ -259,11 +285,7 @@ def _filter_core(
 
     # -- zhat0 = (U D)^-1 x0bar and dzhat0 -------------------------------------------
     zhat = np.empty(n)
-    for r in range(n - 1, -1, -1):
-        acc = x0bar[r]
-        for k in range(r + 1, n):
-            acc -= U[r, k] * d[k] * zhat[k]
-        zhat[r] = acc / (U[r, r] * d[r])
+    _initial_estimate(n, x0bar, U, d, zhat)
     dzhat = np.zeros((pmax, n))
     rhs = np.empty(n)
     for i in range(p):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -151,6 +152,51 @@ def test_values_only_equals_value_only(seed, N, gap_start, gap_len, method, nois
     assert np.array_equal(np.isinf(lock), np.isinf(one))
     fin = np.isfinite(one)
     assert np.all(np.abs(lock[fin] - one[fin]) <= VALUE_RTOL * np.abs(one[fin]))
+
+
+@numba.njit(error_model="numpy")
+def _scalar_lanes_411(objective, Phi, Gamma, H, Q, R, x0bar, Pi0, z, rows_j, rows_k, burn_in, weight, W, out):
+    """The 4dDRCM lanes one after another through aqf._kernels._filter_core (constant sizes)."""
+    _lockstep._lanes(4, 1, 1, objective, Phi, Gamma, H, Q, R, x0bar, Pi0, z, rows_j, rows_k, burn_in, weight, W, out)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    N=st.integers(8, 300),
+    gap_len=st.integers(0, 40),
+    kind=st.sampled_from(["aqf", "aqf+condition", "mle"]),
+    log_thetas=_THETAS,
+    bad_lane=st.integers(0, 9),
+)
+def test_vector_lanes_equal_scalar_lanes_bit_for_bit(seed, N, gap_len, kind, log_thetas, bad_lane):
+    """The vectorised 4dDRCM kernel (blocks of aqf._vector.WIDTH lanes) against the same lanes
+    one after another through the scalar filter: every value and W* equal bit for bit, with
+    lanes of different missing patterns in one block, idle lanes in the last block and a
+    lane whose R is not positive (it fails; its block neighbours do not change)."""
+    z = _series(seed, N, [(N // 3, N // 3 + gap_len)])
+    if np.isfinite(z).sum() < 10:
+        return
+    noisy = kind == "aqf+condition"
+    model = aqf.Drcm4(u_star=36.0, R="estimate" if noisy else aqf.models.drcm4.R_PAPER)
+    pb = prepare(model, z, purpose="likelihood" if kind == "mle" else "aqf")
+    systems = [pb.model.system(np.exp(np.r_[lt, [0.02] if noisy else []])) for lt in log_thetas]
+    mats = [_lockstep._stack([getattr(S, k) for S in systems]) for k in ("Phi", "Gamma", "H", "Q", "R", "x0bar", "Pi0")]
+    if bad_lane < len(systems):
+        mats[4][bad_lane] = -1.0  # R
+    lanes = np.stack([pb.z] * len(systems))
+    for l in range(len(systems)):
+        lanes[l, : 2 * l] = np.nan
+    rows_j, rows_k, _ = _kernels._rows_arrays(pb.structure.rows)
+    out = {}
+    for name, kernel in (("vector", _lockstep._lanes_411), ("scalar", _scalar_lanes_411)):
+        W, values = np.zeros((len(systems), 4, 4)), np.empty(len(systems))
+        kernel(_lockstep.OBJECTIVES[kind], *mats, lanes, rows_j, rows_k, 1, CONDITION_WEIGHT, W, values)
+        out[name] = values, W
+    assert np.array_equal(out["vector"][0], out["scalar"][0], equal_nan=True)
+    assert np.array_equal(out["vector"][1], out["scalar"][1])
+    if bad_lane < len(systems):
+        assert np.isnan(out["vector"][0][bad_lane])
 
 
 def test_failed_lanes_are_inf_like_value_only():
