@@ -153,39 +153,36 @@ def _ov_neg(a):
     return None
 
 
-@intrinsic
-def vwhere_positive(typingctx, c, x, y):
-    """Lane-wise ``x if c > 0 else y`` (NaN in c selects y, as ``c > 0.0`` is false)."""
-    if not (c == VEC and x == VEC and y == VEC):
-        return None
+def _where(mask, doc):
+    """The intrinsic ``where(c, x, y)``: lane-wise x where ``mask(builder, c)`` holds, else y."""
 
-    def codegen(context, builder, sig, args):
-        zero = ir.Constant(_llvm_vector(WIDTH), [0.0] * WIDTH)
-        return builder.select(builder.fcmp_ordered(">", args[0], zero), args[1], args[2])
+    @intrinsic
+    def where(typingctx, c, x, y):
+        if not (c == VEC and x == VEC and y == VEC):
+            return None
 
-    return VEC(c, x, y), codegen
+        def codegen(context, builder, sig, args):
+            return builder.select(mask(builder, args[0]), args[1], args[2])
 
+        return VEC(c, x, y), codegen
 
-@intrinsic
-def vwhere_number(typingctx, c, x, y):
-    """Lane-wise ``x if c is not NaN else y``."""
-    if not (c == VEC and x == VEC and y == VEC):
-        return None
-
-    def codegen(context, builder, sig, args):
-        return builder.select(builder.fcmp_ordered("ord", args[0], args[0]), args[1], args[2])
-
-    return VEC(c, x, y), codegen
+    where.__doc__ = doc
+    return where
 
 
-@intrinsic
-def vwhere_finite(typingctx, c, x, y):
-    """Lane-wise ``x if c is finite else y`` (c - c is NaN exactly when c is infinite or NaN)."""
-    if not (c == VEC and x == VEC and y == VEC):
-        return None
+def _positive(builder, c):
+    return builder.fcmp_ordered(">", c, ir.Constant(_llvm_vector(WIDTH), [0.0] * WIDTH))
 
-    def codegen(context, builder, sig, args):
-        diff = builder.fsub(args[0], args[0])
-        return builder.select(builder.fcmp_ordered("ord", diff, diff), args[1], args[2])
 
-    return VEC(c, x, y), codegen
+def _number(builder, c):
+    return builder.fcmp_ordered("ord", c, c)
+
+
+def _finite(builder, c):
+    diff = builder.fsub(c, c)  # NaN exactly where c is infinite or NaN
+    return builder.fcmp_ordered("ord", diff, diff)
+
+
+vwhere_positive = _where(_positive, "Lane-wise ``x if c > 0 else y`` (NaN in c selects y, as ``c > 0.0`` is false).")
+vwhere_number = _where(_number, "Lane-wise ``x if c is not NaN else y``.")
+vwhere_finite = _where(_finite, "Lane-wise ``x if c is finite else y``.")
