@@ -70,7 +70,7 @@ from .fitwarnings import (
     whiteness_warning,
 )
 from .functional import Problem, prepare
-from .lqg import ParametrisedModel, Purpose
+from .lqg import ParametrisedModel, Purpose, SearchPlan
 from .quantisation import R_MIN, data_resolution
 from .timestamps import on_model_grid
 from .objective import Objective
@@ -244,21 +244,46 @@ class _Start(NamedTuple):
 
 
 def _search_start(obj: Objective, opts: FitOptions) -> _Start:
-    """theta0, or the best of theta0 and the model's candidates when ``opts.search == "grid"``."""
+    """theta0, or the best value the search over the model's plan finds when ``opts.search == "grid"``.
+
+    The plan's first candidates are evaluated with theta0 as the lanes of one call, then
+    the neighbours of the best so far, a round at a time (:class:`aqf.lqg.SearchPlan`),
+    until the best is theta0 or no neighbour of it is left; ties go to theta0, then to
+    the lower candidate index, as an argmin over all the values would.
+    """
     u0 = np.log(opts.theta0)
     if opts.search == "grid":
-        cands = np.log(_candidates(obj.problem, opts.bounds))
-        values = obj.values_only(np.vstack([u0[None, :], cands]))  # the candidates as lanes of one call
-        best = int(np.argmin(values))
-        if best > 0 and np.isfinite(values[best]):
-            return _Start(cands[best - 1], np.exp(cands[best - 1]), obj.n_value_evaluations)
+        plan = _plan(obj.problem, opts.bounds)
+        cands = np.log(plan.candidates)
+        values = np.full(len(cands), np.inf)
+        first = list(plan.first)
+        v = obj.values_only(np.vstack([u0[None, :], cands[first]]))  # theta0 and the first round as lanes of one call
+        v0, values[first] = v[0], v[1:]
+        evaluated = np.zeros(len(cands), dtype=bool)
+        evaluated[first] = True
+        while True:
+            best = int(np.argmin(values))
+            if not (np.isfinite(values[best]) and values[best] < v0):
+                break
+            new = [k for k in plan.neighbours[best] if not evaluated[k]]
+            if not new:
+                return _Start(cands[best], np.exp(cands[best]), obj.n_value_evaluations)
+            values[new] = obj.values_only(cands[new])
+            evaluated[new] = True
     return _Start(u0, opts.theta0.copy(), obj.n_value_evaluations)
 
 
-def _candidates(problem: Problem, b: np.ndarray) -> np.ndarray:
-    """The model's search candidates (rows of theta), clipped to the bounds."""
-    cand = np.asarray(problem.model.search_candidates(problem.z), dtype=float).reshape(-1, b.shape[0])
-    return np.clip(cand, b[:, 0], b[:, 1])
+def _plan(problem: Problem, b: np.ndarray) -> SearchPlan:
+    """The model's search plan (every candidate first when it has none), the candidates
+    (rows of theta) clipped to the bounds."""
+    model = problem.model
+    if hasattr(model, "search_plan"):
+        plan = model.search_plan(problem.z)
+    else:
+        cand = model.search_candidates(problem.z)
+        plan = SearchPlan(cand, tuple(range(len(cand))), ((),) * len(cand))
+    cand = np.asarray(plan.candidates, dtype=float).reshape(-1, b.shape[0])
+    return plan._replace(candidates=np.clip(cand, b[:, 0], b[:, 1]))
 
 
 def _check_stationary(obj: Objective, local: LocalOutcome, lo: np.ndarray, hi: np.ndarray) -> LocalOutcome:

@@ -24,6 +24,7 @@ __all__ = [
     "PURPOSES",
     "StateReadout",
     "Rhythm",
+    "SearchPlan",
     "check_theta",
     "check_series",
 ]
@@ -106,6 +107,24 @@ class Rhythm(NamedTuple):
     """Its period in minutes."""
 
 
+class SearchPlan(NamedTuple):
+    """The starting candidates of :func:`aqf.identify`'s search and the order of their evaluation.
+
+    The search evaluates theta0 and the candidates ``first`` (values only), then, as long
+    as the best value so far belongs to a candidate with neighbours not yet evaluated,
+    those neighbours: a descent over the graph ``neighbours`` that ends at a candidate no
+    neighbour of which is better. The local optimizer starts from the best value found.
+    With every candidate in ``first`` (and no neighbours) the start is the best of all.
+    """
+
+    candidates: np.ndarray
+    """(c, p) the candidates, rows of theta inside ``default_bounds()``."""
+    first: tuple[int, ...]
+    """The candidates evaluated in the first round, with theta0."""
+    neighbours: tuple[tuple[int, ...], ...]
+    """Per candidate, those evaluated next when it holds the best value so far."""
+
+
 @runtime_checkable
 class ParametrisedModel(Protocol):
     """What a model family provides to the filters, the identification and the estimate.
@@ -177,7 +196,9 @@ class ParametrisedModel(Protocol):
 
     def search_candidates(self, z: np.ndarray) -> np.ndarray:
         """(c, p) starting candidates for the identification's search, derived from the
-        series ``z`` ((N, m)) alone, inside ``default_bounds()``."""
+        series ``z`` ((N, m)) alone, inside ``default_bounds()``. A model may also give a
+        ``search_plan(z)`` (:class:`SearchPlan`, the same candidates with the order of
+        their evaluation); without one the search evaluates all of them."""
 
     @property
     def readout(self) -> StateReadout:

@@ -92,12 +92,19 @@ class _StructuredSecant:
 
     def __init__(self, obj, u: np.ndarray):
         self.S = np.zeros((u.size, u.size))
-        self.jac = obj.jac_u(u)
+        self.jac = obj.jac_u(u) if obj.method == "aqf" else None
 
-    def update(self, obj, u_new: np.ndarray, step: np.ndarray, dg: np.ndarray) -> None:
+    def _y_sharp(self, obj, u_new: np.ndarray, step: np.ndarray, dg: np.ndarray) -> np.ndarray:
+        """What S at the new point should map the step to."""
+        if self.jac is None:  # the likelihood: the change of the gradient the Fisher matrix leaves out
+            return dg - obj.curvature_u(u_new) @ step
         jac_new = obj.jac_u(u_new)
         y_sharp = (jac_new - self.jac).T @ obj.evaluate(u_new).f
         self.jac = jac_new
+        return y_sharp
+
+    def update(self, obj, u_new: np.ndarray, step: np.ndarray, dg: np.ndarray) -> None:
+        y_sharp = self._y_sharp(obj, u_new, step, dg)
         ys = float(dg @ step)
         if not ys > 0:
             return
@@ -224,7 +231,7 @@ def _gauss_newton(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: fl
 
 
 def _scoring(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
-    return damped_newton(obj, u0, lo, hi, max_evaluations, tol)
+    return damped_newton(obj, u0, lo, hi, max_evaluations, tol, secant=True)
 
 
 def _lbfgsb(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:

@@ -196,3 +196,98 @@ def test_objective_counts_every_pass_and_memoises_the_last():
     obj.value_only(u)
     assert obj.n_evaluations == 2 and obj.n_value_evaluations == 1
     np.testing.assert_allclose(obj.grad_u(u), ev.grad_theta * THETA_TRUE)
+
+
+# -- the start search: a descent over the model's plan ------------------------------------
+def _all_candidate_values(model, z, method):
+    """theta0's value and every candidate's, by one lockstep call (the search's own pass)."""
+    from aqf.identify import PRIOR_PURPOSE, _plan
+    from aqf.objective import Objective
+
+    problem = prepare(model, z, purpose=PRIOR_PURPOSE[method])
+    plan = _plan(problem, problem.model.default_bounds())
+    values = Objective(problem, method, 0).values_only(np.log(np.vstack([THETA0[None, :], plan.candidates])))
+    return plan, values[0], values[1:]
+
+
+@pytest.mark.parametrize("method", ["aqf", "mle"])
+@pytest.mark.parametrize("prior", ["paper", "auto"])
+def test_search_start_is_a_minimum_of_its_plan_with_fewer_passes(method, prior):
+    # where the descent stops, no neighbour of the start and not theta0 is better; it evaluates
+    # fewer candidates than the plan holds, and on these days it finds the best of them all
+    model = aqf.Drcm4(u_star=U_STAR, prior=prior) if prior == "paper" else aqf.Drcm4()
+    for seed in range(4):
+        z = simulated_day(seed)
+        fit = aqf.identify(model, z, THETA0, method=method)
+        plan, v0, values = _all_candidate_values(model, z, method)
+        k = int(np.argmin(np.max(np.abs(np.log(plan.candidates) - np.log(fit.start)), axis=1)))
+        np.testing.assert_allclose(fit.start, plan.candidates[k], rtol=1e-12)
+        assert values[k] < v0
+        assert all(values[k] <= values[j] for j in plan.neighbours[k])
+        assert fit.n_search_evaluations < 1 + len(plan.candidates)
+        assert k == int(np.argmin(values))
+
+
+def test_grid_plan_is_the_eight_neighbourhood_of_the_grid():
+    from aqf.models.prior import FIRST_CELLS, GRID_LAMBDA_TAU, GRID_SIGMA_FACTORS, grid_plan
+
+    rows, cols = len(GRID_LAMBDA_TAU), len(GRID_SIGMA_FACTORS)
+    cand = np.ones((1 + rows * cols + 2, 2))  # the moment row, the grid, two rows beyond it
+    plan = grid_plan(cand)
+    cell = {1 + cols * i + j: (i, j) for i in range(rows) for j in range(cols)}
+    assert plan.neighbours[0] == () and plan.neighbours[-1] == plan.neighbours[-2] == ()
+    for k, (i, j) in cell.items():
+        expected = {c for c, (a, b) in cell.items() if max(abs(a - i), abs(b - j)) == 1}
+        assert set(plan.neighbours[k]) == expected
+        assert all(k in plan.neighbours[c] for c in expected)  # symmetric
+    assert plan.first == (0,) + tuple(1 + cols * i + j for i, j in FIRST_CELLS) + (len(cand) - 2, len(cand) - 1)
+
+
+def test_drift_plan_is_the_plan_per_drift_value_with_twins():
+    model = aqf.Drcm(drift=True)
+    z = simulated_day(0)
+    base, plan = aqf.Drcm4().search_plan(z), model.search_plan(z)
+    c = len(base.candidates)
+    np.testing.assert_array_equal(plan.candidates, model.search_candidates(z))
+    np.testing.assert_array_equal(plan.candidates[:c, :2], base.candidates)
+    np.testing.assert_array_equal(plan.candidates[c:, :2], base.candidates)
+    assert plan.first == base.first + tuple(c + k for k in base.first)
+    for i in range(c):
+        assert set(plan.neighbours[i]) == set(base.neighbours[i]) | {c + i}
+        assert set(plan.neighbours[c + i]) == {c + k for k in base.neighbours[i]} | {i}
+
+
+def test_a_model_without_a_plan_has_every_candidate_evaluated():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from reference.ar1_level import Ar1Level
+
+    model = Ar1Level()
+    z = aqf.simulate(Ar1Level(u_star=36.0), (0.01, 0.3), 288, seed=1)
+    fit = aqf.identify(model, z)
+    assert fit.n_search_evaluations == 1 + len(model.search_candidates(z))
+
+
+def test_search_keeps_out_of_the_large_sigma_valley():
+    # seed 2, prior "paper": least squares from theta0 alone ends far down the valley of J
+    # toward large sigma (docs/accuracy.md, section 1); the search starts it in the basin of
+    # the grid's minimum, at a lower J
+    model = aqf.Drcm4(u_star=U_STAR)
+    z = simulated_day(2)
+    fit = aqf.identify(model, z, THETA0)
+    plan, _, values = _all_candidate_values(model, z, "aqf")
+    assert fit.converged and fit.theta[1] < 1.0
+    np.testing.assert_allclose(fit.start, plan.candidates[int(np.argmin(values))], rtol=1e-12)
+
+
+def test_scoring_with_R_estimated_costs_under_twice_R_known():
+    # the secant term makes Fisher scoring converge superlinearly (it zig-zagged along the
+    # valley with R estimated: 21 iterations on this series, against 6 now)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=20260101)
+    est = aqf.identify(aqf.Drcm4(R="estimate"), z, method="mle")
+    known = aqf.identify(aqf.Drcm4(), z, method="mle")
+    assert est.converged and known.converged
+    assert est.n_evaluations < 2 * known.n_evaluations
+    assert est.n_iterations <= 10 and known.n_iterations <= 10

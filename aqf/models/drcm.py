@@ -33,10 +33,10 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
-from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout
+from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, SearchPlan, StateReadout
 from ..ud import is_symmetric, ud_factor
 from .drcm4 import _DEGENERATE_SIN, Drcm4
-from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
+from .prior import FILTER_INFLATION, LIKELIHOOD_INFLATION, auto_prior, grid_plan, moment_noise, search_candidates
 
 __all__ = ["Drcm", "DAY_MINUTES"]
 
@@ -50,6 +50,22 @@ _DRIFT_BOUNDS = (1e-4, 2.0)
 _DRIFT_START = 1e-2
 #: Grid points per period for the numerical peak and trough of a K-harmonic wave.
 _WAVE_GRID = 2880
+#: The drift values (C per day) every search candidate is tried with.
+_DRIFT_CANDIDATES = (1e-3, 0.1)
+
+
+def _with_drift_layers(plan: SearchPlan) -> SearchPlan:
+    """``plan`` once per value of :data:`_DRIFT_CANDIDATES` (the drift appended to each
+    candidate, layer after layer), each candidate's neighbours those of its own layer and
+    its twins in the other layers."""
+    c, L = len(plan.candidates), len(_DRIFT_CANDIDATES)
+    cand = np.vstack([np.column_stack([plan.candidates, np.full(c, v)]) for v in _DRIFT_CANDIDATES])
+    first = tuple(layer * c + k for layer in range(L) for k in plan.first)
+    neighbours = tuple(
+        tuple(layer * c + k for k in plan.neighbours[i]) + tuple(other * c + i for other in range(L) if other != layer)
+        for layer in range(L) for i in range(c)
+    )  # fmt: skip
+    return SearchPlan(cand, first, neighbours)
 
 
 @dataclass(frozen=True)
@@ -288,8 +304,15 @@ class Drcm:
     def search_candidates(self, z: np.ndarray) -> np.ndarray:
         """The 4dDRCM's candidates (K = 1) or the same rule on a K-harmonic cosinor's residuals;
         with ``drift`` each candidate once with drift 1e-3 and once with 0.1 C per day."""
+        return self.search_plan(z).candidates
+
+    def search_plan(self, z: np.ndarray) -> SearchPlan:
+        """:meth:`search_candidates` with the order of their evaluation: the 4dDRCM's plan
+        (K = 1) or :func:`aqf.models.prior.grid_plan` of the K-harmonic candidates; with
+        ``drift`` the plan once per drift value, each candidate's neighbours also its twin
+        at the other drift value."""
         if self.harmonics == 1:
-            cand = self.base.search_candidates(z)
+            plan = self.base.search_plan(z)
         else:
             z = np.asarray(z, dtype=float)
             z1 = z[:, 0] if z.ndim == 2 else z
@@ -300,10 +323,8 @@ class Drcm:
                 cand = np.column_stack([cand, np.full(len(cand), R0)])
             else:
                 cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.base.R, harmonics=self.harmonics)
-            cand = np.clip(cand, b[:, 0], b[:, 1])
-        if self.drift:
-            cand = np.vstack([np.column_stack([cand, np.full(len(cand), v)]) for v in (1e-3, 0.1)])
-        return cand
+            plan = grid_plan(np.clip(cand, b[:, 0], b[:, 1]))
+        return _with_drift_layers(plan) if self.drift else plan
 
     # -- the wave -----------------------------------------------------------------------
     def wave_coefficients(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,10 +16,10 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError, ParameterDomainError, UnobservableError
-from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, StateReadout, check_theta
+from ..lqg import PURPOSES, LqgSystem, Purpose, Rhythm, SearchPlan, StateReadout, check_theta
 from ..quantisation import R_MIN, noise_floor
 from ..ud import is_symmetric, ud_factor
-from .prior import LIKELIHOOD_INFLATION, auto_prior, moment_noise, search_candidates
+from .prior import LIKELIHOOD_INFLATION, auto_prior, grid_plan, moment_noise, search_candidates
 
 __all__ = ["Drcm4", "PRIORS"]
 
@@ -354,17 +354,24 @@ class Drcm4:
         and a 4 x 3 log-grid scaled by the residual spread). Independent of the prior.
         With R estimated, every candidate carries the data's moment estimate R0 of R
         (:func:`aqf.models.prior.moment_noise`), and the moment candidate also R0 / 4
-        and 4 R0.
+        and 4 R0 (the last two rows).
         """
+        return self.search_plan(z).candidates
+
+    def search_plan(self, z: np.ndarray) -> SearchPlan:
+        """:meth:`search_candidates` with the order of their evaluation
+        (:func:`aqf.models.prior.grid_plan`: the moment estimate, the rows of R0 / 4 and 4 R0
+        and four grid cells first, then a descent on the grid)."""
         z = np.asarray(z, dtype=float)
         z1 = z[:, 0] if z.ndim == 2 else z
         b = self.default_bounds()
         if not self.estimates_noise:
-            return np.clip(search_candidates(z1, tau=self.tau, period=self.period, R=self.R), b[:, 0], b[:, 1])
+            cand = search_candidates(z1, tau=self.tau, period=self.period, R=self.R)
+            return grid_plan(np.clip(cand, b[:, 0], b[:, 1]))
         R0 = float(np.clip(moment_noise(z1, tau=self.tau, period=self.period), b[2, 0], b[2, 1]))
         cand = search_candidates(z1, tau=self.tau, period=self.period, R=R0)
         rows = [np.r_[c, R0] for c in cand] + [np.r_[cand[0], R0 * f] for f in _R_CANDIDATE_FACTORS]
-        return np.clip(np.array(rows), b[:, 0], b[:, 1])
+        return grid_plan(np.clip(np.array(rows), b[:, 0], b[:, 1]))
 
     def default_theta0(self) -> np.ndarray:
         """The paper's start (1e-4, 1e-4) of Algorithm 3; with R estimated, R starts at the

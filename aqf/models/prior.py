@@ -22,7 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "moment_noise", "search_candidates"]
+from ..lqg import SearchPlan
+
+__all__ = [
+    "cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "moment_noise", "search_candidates",
+    "search_plan", "grid_plan", "GRID_LAMBDA_TAU", "GRID_SIGMA_FACTORS", "FIRST_CELLS",
+]  # fmt: skip
 
 
 def cosinor_design(k: np.ndarray, tau: float, period: float, harmonics: int = 1) -> np.ndarray:
@@ -158,17 +163,58 @@ def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
     return float(max(resid_var - sig * sig, 0.05 * resid_var))
 
 
+#: The rows of the search grid: lambda tau (correlation times from 55 h to 3 min at tau = 5 min).
+GRID_LAMBDA_TAU = (1.5e-3, 1.5e-2, 1.5e-1, 1.5)
+#: The columns of the search grid: sigma / s0, s0 the residual scale.
+GRID_SIGMA_FACTORS = (1.0 / 3.0, 1.0, 3.0)
+#: The grid cells (row, column) that :func:`grid_plan` evaluates first: lambda tau 1.5e-2 and
+#: 0.15 with sigma s0 and 3 s0, the cells where the best candidate lies in the Table-1 Monte
+#: Carlo (docs/accuracy.md, "The start search"); the descent from them reaches the others.
+FIRST_CELLS = ((1, 1), (1, 2), (2, 1), (2, 2))
+
+
 def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> np.ndarray:
     """Deterministic starting candidates for :func:`aqf.identify`'s search (rows of theta).
 
-    The moment estimate of :func:`moment_theta` and a 4 x 3 log-grid: lambda tau in
-    {1.5e-3, 1.5e-2, 1.5e-1, 1.5} (correlation times from 55 h to 3 min at tau = 5 min),
-    sigma = s0 x {1/3, 1, 3} with s0 = sqrt(max(var(e) - R, R)) the residual scale.
+    Row 0 the moment estimate of :func:`moment_theta`, then a 4 x 3 log-grid row by row:
+    lambda tau in :data:`GRID_LAMBDA_TAU`, sigma = s0 x :data:`GRID_SIGMA_FACTORS` with
+    s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
     coef, _, resid_var = cosinor_fit(z, tau, period, harmonics)
     theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics, coef=coef)
     s0 = float(np.sqrt(max(resid_var - R, R)))
-    lams = np.array([1.5e-3, 1.5e-2, 1.5e-1, 1.5]) / tau
-    sigs = s0 * np.array([1.0 / 3.0, 1.0, 3.0])
+    lams = np.array(GRID_LAMBDA_TAU) / tau
+    sigs = s0 * np.array(GRID_SIGMA_FACTORS)
     grid = np.array([[lam, sig] for lam in lams for sig in sigs])
     return np.vstack([theta_m[None, :], grid])
+
+
+def grid_plan(candidates: np.ndarray) -> SearchPlan:
+    """The search plan over candidates laid out as :func:`search_candidates` gives them.
+
+    First the moment estimate (row 0) and the grid cells :data:`FIRST_CELLS`; a grid
+    cell's neighbours are the (up to 8) cells adjacent to it, so the search descends on
+    the grid from the best first cell until no adjacent cell is better (a local minimum
+    of the grid), and the moment estimate, when it is the best, ends the search.
+    Rows beyond the grid are evaluated first and have no neighbours.
+    """
+    n_rows, n_cols = len(GRID_LAMBDA_TAU), len(GRID_SIGMA_FACTORS)
+
+    def index(i: int, j: int) -> int:
+        return 1 + n_cols * i + j
+
+    grid = range(1, 1 + n_rows * n_cols)
+    neighbours = [()] + [
+        tuple(index(i + di, j + dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+              if (di, dj) != (0, 0) and 0 <= i + di < n_rows and 0 <= j + dj < n_cols)
+        for i, j in (divmod(k - 1, n_cols) for k in grid)
+    ]  # fmt: skip
+    extra = tuple(range(1 + n_rows * n_cols, len(candidates)))
+    neighbours += [()] * len(extra)
+    first = (0,) + tuple(index(i, j) for i, j in FIRST_CELLS) + extra
+    return SearchPlan(np.asarray(candidates, dtype=float), first, tuple(neighbours))
+
+
+def search_plan(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> SearchPlan:
+    """:func:`search_candidates` with the order of :func:`grid_plan`."""
+    return grid_plan(search_candidates(z, tau=tau, period=period, R=R, harmonics=harmonics))
