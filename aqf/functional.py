@@ -156,6 +156,15 @@ def _system_at(problem: Problem, theta) -> _SystemAt:
     return hit
 
 
+def lane_system(problem: Problem, theta) -> LqgSystem:
+    """S(theta) after the checks of :func:`system_at`, neither remembered nor turned into the
+    kernels' arrays: what a value-only lane of :mod:`aqf._lockstep` takes."""
+    model = problem.model
+    theta = check_theta(theta, len(model.param_names))
+    model.check_domain(theta)
+    return model.system(theta)
+
+
 def system_at(problem: Problem, theta) -> LqgSystem:
     """S(theta) of the problem's model after the checks of theta (length, domain),
     remembered for the last theta of the model."""

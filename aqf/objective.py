@@ -30,11 +30,11 @@ from .functional import (
     InnovationCondition,
     Problem,
     innovation_condition,
+    lane_system,
     loglikelihood,
     loglikelihood_from_run,
     residuals_from_run,
     run_filter,
-    system_at,
 )
 from .observability import check_observable
 
@@ -137,7 +137,7 @@ class Objective:
         systems, lanes = [], []
         for i, u in enumerate(U):
             try:
-                system = system_at(self.problem, np.exp(u))
+                system = lane_system(self.problem, np.exp(u))
                 if self.method == "aqf":  # the rule of residuals_from_run: W*'s rows independent
                     check_observable(system.Phi, system.H, self.problem.structure)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError):
@@ -239,5 +239,6 @@ class Objective:
     def curvature_u(self, u: np.ndarray) -> np.ndarray:
         """The scale-free model of the objective in u: Gauss-Newton (AQF) or Fisher (MLE)."""
         if self.method == "aqf":
-            return self.jac_u(u).T @ self.jac_u(u)
+            jac = self.jac_u(u)
+            return jac.T @ jac
         return self.info_u(u)

@@ -104,7 +104,9 @@ def test_half_a_day_is_shorter_than_one_period_and_few_observed():
 
 
 def test_budget_stop_warns_not_converged():
-    fit = aqf.identify(aqf.Drcm4(), _day(0), max_evaluations=16)
+    full = aqf.identify(aqf.Drcm4(), _day(0))
+    assert full.converged and full.n_evaluations > full.n_search_evaluations + 2
+    fit = aqf.identify(aqf.Drcm4(), _day(0), max_evaluations=full.n_search_evaluations + 2)  # two local passes
     assert not fit.converged and "not_converged" in codes(fit)
 
 

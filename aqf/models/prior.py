@@ -50,16 +50,22 @@ def cosinor_fit(
     cov : ordinary least-squares covariance s^2 (X^T X)^-1 (via lstsq, no inverse)
     resid_var : float, residual variance s^2
     """
-    k = np.flatnonzero(np.isfinite(z))
-    X = cosinor_design(k, tau, period, harmonics)
-    coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
-    dof = max(k.size - X.shape[1], 1)
-    resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
+    coef, resid_var, X = _cosinor_coef(z, tau, period, harmonics)
     # (X^T X)^-1 from the R factor of X: solve, never invert explicitly
     r = np.linalg.qr(X, mode="r")
     rinv = np.linalg.solve(r, np.eye(X.shape[1]))
     cov = resid_var * (rinv @ rinv.T)
     return coef, cov, resid_var
+
+
+def _cosinor_coef(z: np.ndarray, tau: float, period: float, harmonics: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """The coefficients and residual variance of :func:`cosinor_fit`, and its design matrix."""
+    k = np.flatnonzero(np.isfinite(z))
+    X = cosinor_design(k, tau, period, harmonics)
+    coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
+    dof = max(k.size - X.shape[1], 1)
+    resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
+    return coef, resid_var, X
 
 
 #: Inflation of the cosinor's OLS covariance in the "auto" prior used for filtering and
@@ -119,15 +125,18 @@ def moment_theta(
     """
     k = np.flatnonzero(np.isfinite(z))
     if coef is None:
-        coef, _, _ = cosinor_fit(z, tau, period, harmonics)
+        coef, _, _ = _cosinor_coef(z, tau, period, harmonics)
     e = np.full(z.shape[0], np.nan)
     e[k] = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
-    e = e - np.nanmean(e)
-    var0 = float(np.nanmean(e * e))
+    complete = k.size == z.shape[0]  # then every residual and product is finite: no selection to make
+    mean = np.mean if complete else np.nanmean  # the same sum and count when nothing is missing
+    e = e - mean(e)
+    var0 = float(mean(e * e))
     lags, acov = [], []
     for L in range(1, max_lag + 1):
         prod = e[L:] * e[:-L]
-        prod = prod[np.isfinite(prod)]
+        if not complete:
+            prod = prod[np.isfinite(prod)]
         if prod.size < 8:
             break
         c = float(prod.mean())
@@ -158,8 +167,8 @@ def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
     5 % of c(0). Only a start for the search (docs/accuracy.md, "The measurement noise R
     as a parameter").
     """
-    _, _, resid_var = cosinor_fit(z, tau, period)
-    sig = moment_theta(z, tau=tau, period=period, R=0.0)[1]
+    coef, resid_var, _ = _cosinor_coef(z, tau, period, 1)
+    sig = moment_theta(z, tau=tau, period=period, R=0.0, coef=coef)[1]
     return float(max(resid_var - sig * sig, 0.05 * resid_var))
 
 
@@ -180,7 +189,7 @@ def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, har
     lambda tau in :data:`GRID_LAMBDA_TAU`, sigma = s0 x :data:`GRID_SIGMA_FACTORS` with
     s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
-    coef, _, resid_var = cosinor_fit(z, tau, period, harmonics)
+    coef, resid_var, _ = _cosinor_coef(z, tau, period, harmonics)
     theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics, coef=coef)
     s0 = float(np.sqrt(max(resid_var - R, R)))
     lams = np.array(GRID_LAMBDA_TAU) / tau
