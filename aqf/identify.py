@@ -11,14 +11,19 @@ toward large sigma with shallow local minima in it, and sigma -> 0 is a critical
 the likelihood (it is even in sigma, so its log-gradient is O(sigma^2) at the paper's
 theta0 and a gradient method stops there at once). Before the local search, the
 objective is therefore evaluated (values only, about a third of a full pass each) at
-theta0 and at a small deterministic set of candidates that the model derives from the
-data (``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
+theta0 and at deterministic candidates that the model derives from the data
+(``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
 residuals and a 4 x 3 log-grid scaled by them); the local optimizer starts from the best
-of these. The value-only passes of theta0 and the candidates run as the lanes of one
-compiled call (:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`): each
-lane is the one-by-one pass bit for bit, its value the same to 1e-12, so the start is the
-one a loop over the candidates picks. theta0 is always among the candidates, so the result is never worse (in the objective)
-than a plain local search started at theta0 would be at its start. ``search=None``
+value found. Not every candidate is evaluated: the model's plan
+(``model.search_plan``, :class:`aqf.lqg.SearchPlan`; every candidate when it has none)
+names a first round, evaluated with theta0 as the lanes of one compiled call
+(:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`: each lane is the
+one-by-one pass bit for bit, its value the same to 1e-12), and the neighbours of each
+candidate, evaluated a round at a time while the best so far has some not yet evaluated
+(for the 4dDRCM: the moment estimate and four middle grid cells first, then a descent on
+the grid; 7-8 passes instead of 14, docs/accuracy.md). theta0 is always evaluated, so the
+result is never worse (in the objective) than a plain local search started at theta0
+would be at its start. ``search=None``
 gives the plain local search from theta0 (the paper's Algorithm 3 verbatim).
 
 Steps
@@ -35,7 +40,8 @@ Optimizers
 Chosen by name from :data:`aqf.optimizers.LOCAL_OPTIMIZERS` (the names each method allows
 are :data:`aqf.options.OPTIMIZERS`): "least_squares" (AQF default, bounded Gauss-Newton with
 Levenberg-Marquardt damping on the window residuals), "scoring" (MLE default, Fisher scoring: the expected information is
-invariant to the parameter scale and so escapes sigma ~ 0 in one step), "lbfgsb" (the
+invariant to the parameter scale and so escapes sigma ~ 0 in one step; with the secant term
+of "least_squares"), "lbfgsb" (the
 analogue of the paper's fmincon), "gradient" (eq. 19 with G = I). A stop counts as
 converged only if the scale-free model of the objective (Gauss-Newton or Fisher)
 predicts no further decrease (:data:`aqf.optimizers.DECREMENT_TOL`).

@@ -18,7 +18,10 @@ the passes left after the search; ``max_evaluations``: the fit's whole budget).
     convergence; for 2-3 parameters its own steps cost a few numpy calls where scipy's
     "trf" spent ~0.2 ms per iteration (docs/performance.md).
 "scoring"
-    Fisher scoring, the same :func:`damped_newton` with the expected information.
+    Fisher scoring, the same :func:`damped_newton` with the expected information and the
+    same secant term (the expected information is not the Hessian away from the truth:
+    without it the steps zig-zag along the valley, 21 instead of 6 iterations on the
+    benchmark day with R estimated).
 "lbfgsb"
     L-BFGS-B on the value and gradient, the analogue of the paper's fmincon.
 "gradient"
@@ -88,6 +91,10 @@ class _StructuredSecant:
     y# = (J_new - J_old)^T f_new, S is sized by min(1, |s^T y#| / |s^T S s|) and corrected
     so that (J^T J + S) s = y. The model J^T J + S is used only while it is positive
     definite, and forgotten when no step along it is acceptable; Gauss-Newton otherwise.
+
+    For the likelihood (Fisher scoring, no residual vector) S stands for the Hessian
+    minus the expected information I, and y# = y - I_new s is the change of the gradient
+    that the expected information at the new point leaves out; the update is the same.
     """
 
     def __init__(self, obj, u: np.ndarray):
