@@ -94,6 +94,7 @@ class Objective:
         self._last: Evaluation | None = None
         self._last_run = None
         self._last_condition: InnovationCondition | None = None
+        self._last_jac_u: np.ndarray | None = None
 
     # -- passes ------------------------------------------------------------------------
     @property
@@ -162,6 +163,7 @@ class Objective:
             self.n_evaluations += 1
             self._last, self._last_run = self._full_pass(theta)
             self._last_condition = self._last.condition
+            self._last_jac_u = None
             self._key = key
             if self.callback is not None:
                 self.callback(theta, self._last.value)
@@ -229,8 +231,13 @@ class Objective:
         return self.value(u), self.grad_u(u)
 
     def jac_u(self, u: np.ndarray) -> np.ndarray:
+        """df/du of the pass at u (read-only; made once per pass: the optimizer, its secant
+        term and the stationarity check all ask for it)."""
         ev = self.evaluate(u)
-        return ev.jac_theta * ev.theta[None, :]
+        if self._last_jac_u is None:
+            self._last_jac_u = ev.jac_theta * ev.theta[None, :]
+            self._last_jac_u.setflags(write=False)
+        return self._last_jac_u
 
     def info_u(self, u: np.ndarray) -> np.ndarray:
         ev = self.evaluate(u)
