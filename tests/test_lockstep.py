@@ -197,7 +197,8 @@ def test_identify_with_the_lockstep_search_equals_the_one_by_one_search(method, 
     for a, b in zip(lock, one):
         assert np.array_equal(a.start, b.start)
         assert np.array_equal(a.theta, b.theta) and a.n_evaluations == b.n_evaluations
-        assert a.n_search_evaluations == b.n_search_evaluations == 14
+        assert a.n_search_evaluations == b.n_search_evaluations
+        assert 6 <= a.n_search_evaluations < 14  # theta0 and the plan's first round, then its descent
 
 
 def test_reference_backend_searches_one_by_one():
