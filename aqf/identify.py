@@ -250,33 +250,40 @@ class _Start(NamedTuple):
 
 
 def _search_start(obj: Objective, opts: FitOptions) -> _Start:
-    """theta0, or the best value the search over the model's plan finds when ``opts.search == "grid"``.
-
-    The plan's first candidates are evaluated with theta0 as the lanes of one call, then
-    the neighbours of the best so far, a round at a time (:class:`aqf.lqg.SearchPlan`),
-    until the best is theta0 or no neighbour of it is left; ties go to theta0, then to
-    the lower candidate index, as an argmin over all the values would.
-    """
+    """theta0, or the best value the search over the model's plan finds when ``opts.search == "grid"``."""
     u0 = np.log(opts.theta0)
     if opts.search == "grid":
         plan = _plan(obj.problem, opts.bounds)
         cands = np.log(plan.candidates)
-        values = np.full(len(cands), np.inf)
-        first = list(plan.first)
-        v = obj.values_only(np.vstack([u0[None, :], cands[first]]))  # theta0 and the first round as lanes of one call
-        v0, values[first] = v[0], v[1:]
-        evaluated = np.zeros(len(cands), dtype=bool)
-        evaluated[first] = True
-        while True:
-            best = int(np.argmin(values))
-            if not (np.isfinite(values[best]) and values[best] < v0):
-                break
-            new = [k for k in plan.neighbours[best] if not evaluated[k]]
-            if not new:
-                return _Start(cands[best], np.exp(cands[best]), obj.n_value_evaluations)
-            values[new] = obj.values_only(cands[new])
-            evaluated[new] = True
+        best = _descend(obj, plan._replace(candidates=cands), u0)
+        if best is not None:
+            return _Start(cands[best], np.exp(cands[best]), obj.n_value_evaluations)
     return _Start(u0, opts.theta0.copy(), obj.n_value_evaluations)
+
+
+def _descend(obj: Objective, plan: SearchPlan, u0: np.ndarray) -> int | None:
+    """The index of the best candidate the descent over ``plan`` (candidates in log(theta))
+    finds, or None when theta0 is at least as good.
+
+    The plan's first candidates are evaluated with theta0 as the lanes of one call, then
+    the neighbours of the best so far, a round at a time (:class:`aqf.lqg.SearchPlan`),
+    until the best is theta0 or has no neighbour left to evaluate; ties go to theta0, then
+    to the lower candidate index, as an argmin over all the values would.
+    """
+    cands = plan.candidates
+    values = np.full(len(cands), np.inf)
+    evaluated = np.zeros(len(cands), dtype=bool)
+    first = list(plan.first)
+    v = obj.values_only(np.vstack([u0[None, :], cands[first]]))  # theta0 and the first round as lanes of one call
+    v0, values[first], evaluated[first] = v[0], v[1:], True
+    while True:
+        best = int(np.argmin(values))
+        if not (np.isfinite(values[best]) and values[best] < v0):
+            return None
+        new = [k for k in plan.neighbours[best] if not evaluated[k]]
+        if not new:
+            return best
+        values[new], evaluated[new] = obj.values_only(cands[new]), True
 
 
 def _plan(problem: Problem, b: np.ndarray) -> SearchPlan:
