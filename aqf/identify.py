@@ -11,14 +11,19 @@ toward large sigma with shallow local minima in it, and sigma -> 0 is a critical
 the likelihood (it is even in sigma, so its log-gradient is O(sigma^2) at the paper's
 theta0 and a gradient method stops there at once). Before the local search, the
 objective is therefore evaluated (values only, about a third of a full pass each) at
-theta0 and at a small deterministic set of candidates that the model derives from the
-data (``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
+theta0 and at deterministic candidates that the model derives from the data
+(``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
 residuals and a 4 x 3 log-grid scaled by them); the local optimizer starts from the best
-of these. The value-only passes of theta0 and the candidates run as the lanes of one
-compiled call (:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`): each
-lane is the one-by-one pass bit for bit, its value the same to 1e-12, so the start is the
-one a loop over the candidates picks. theta0 is always among the candidates, so the result is never worse (in the objective)
-than a plain local search started at theta0 would be at its start. ``search=None``
+value found. Not every candidate is evaluated: the model's plan
+(``model.search_plan``, :class:`aqf.lqg.SearchPlan`; every candidate when it has none)
+names a first round, evaluated with theta0 as the lanes of one compiled call
+(:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`: each lane is the
+one-by-one pass bit for bit, its value the same to 1e-12), and the neighbours of each
+candidate, evaluated a round at a time while the best so far has some not yet evaluated
+(for the 4dDRCM: the moment estimate and four middle grid cells first, then a descent on
+the grid; 7-8 passes instead of 14, docs/accuracy.md). theta0 is always evaluated, so the
+result is never worse (in the objective) than a plain local search started at theta0
+would be at its start. ``search=None``
 gives the plain local search from theta0 (the paper's Algorithm 3 verbatim).
 
 Steps
@@ -35,7 +40,8 @@ Optimizers
 Chosen by name from :data:`aqf.optimizers.LOCAL_OPTIMIZERS` (the names each method allows
 are :data:`aqf.options.OPTIMIZERS`): "least_squares" (AQF default, bounded Gauss-Newton with
 Levenberg-Marquardt damping on the window residuals), "scoring" (MLE default, Fisher scoring: the expected information is
-invariant to the parameter scale and so escapes sigma ~ 0 in one step), "lbfgsb" (the
+invariant to the parameter scale and so escapes sigma ~ 0 in one step; with the secant term
+of "least_squares"), "lbfgsb" (the
 analogue of the paper's fmincon), "gradient" (eq. 19 with G = I). A stop counts as
 converged only if the scale-free model of the objective (Gauss-Newton or Fisher)
 predicts no further decrease (:data:`aqf.optimizers.DECREMENT_TOL`).
@@ -70,7 +76,7 @@ from .fitwarnings import (
     whiteness_warning,
 )
 from .functional import Problem, prepare
-from .lqg import ParametrisedModel, Purpose
+from .lqg import ParametrisedModel, Purpose, SearchPlan
 from .quantisation import R_MIN, data_resolution
 from .timestamps import on_model_grid
 from .objective import Objective
@@ -244,21 +250,53 @@ class _Start(NamedTuple):
 
 
 def _search_start(obj: Objective, opts: FitOptions) -> _Start:
-    """theta0, or the best of theta0 and the model's candidates when ``opts.search == "grid"``."""
+    """theta0, or the best value the search over the model's plan finds when ``opts.search == "grid"``."""
     u0 = np.log(opts.theta0)
     if opts.search == "grid":
-        cands = np.log(_candidates(obj.problem, opts.bounds))
-        values = obj.values_only(np.vstack([u0[None, :], cands]))  # the candidates as lanes of one call
-        best = int(np.argmin(values))
-        if best > 0 and np.isfinite(values[best]):
-            return _Start(cands[best - 1], np.exp(cands[best - 1]), obj.n_value_evaluations)
+        plan = _plan(obj.problem, opts.bounds)
+        cands = np.log(plan.candidates)
+        best = _descend(obj, plan._replace(candidates=cands), u0)
+        if best is not None:
+            return _Start(cands[best], np.exp(cands[best]), obj.n_value_evaluations)
     return _Start(u0, opts.theta0.copy(), obj.n_value_evaluations)
 
 
-def _candidates(problem: Problem, b: np.ndarray) -> np.ndarray:
-    """The model's search candidates (rows of theta), clipped to the bounds."""
-    cand = np.asarray(problem.model.search_candidates(problem.z), dtype=float).reshape(-1, b.shape[0])
-    return np.clip(cand, b[:, 0], b[:, 1])
+def _descend(obj: Objective, plan: SearchPlan, u0: np.ndarray) -> int | None:
+    """The index of the best candidate the descent over ``plan`` (candidates in log(theta))
+    finds, or None when theta0 is at least as good.
+
+    The plan's first candidates are evaluated with theta0 as the lanes of one call, then
+    the neighbours of the best so far, a round at a time (:class:`aqf.lqg.SearchPlan`),
+    until the best is theta0 or has no neighbour left to evaluate; ties go to theta0, then
+    to the lower candidate index, as an argmin over all the values would.
+    """
+    cands = plan.candidates
+    values = np.full(len(cands), np.inf)
+    evaluated = np.zeros(len(cands), dtype=bool)
+    first = list(plan.first)
+    v = obj.values_only(np.vstack([u0[None, :], cands[first]]))  # theta0 and the first round as lanes of one call
+    v0, values[first], evaluated[first] = v[0], v[1:], True
+    while True:
+        best = int(np.argmin(values))
+        if not (np.isfinite(values[best]) and values[best] < v0):
+            return None
+        new = [k for k in plan.neighbours[best] if not evaluated[k]]
+        if not new:
+            return best
+        values[new], evaluated[new] = obj.values_only(cands[new]), True
+
+
+def _plan(problem: Problem, b: np.ndarray) -> SearchPlan:
+    """The model's search plan (every candidate first when it has none), the candidates
+    (rows of theta) clipped to the bounds."""
+    model = problem.model
+    if hasattr(model, "search_plan"):
+        plan = model.search_plan(problem.z)
+    else:
+        cand = model.search_candidates(problem.z)
+        plan = SearchPlan(cand, tuple(range(len(cand))), ((),) * len(cand))
+    cand = np.asarray(plan.candidates, dtype=float).reshape(-1, b.shape[0])
+    return plan._replace(candidates=np.clip(cand, b[:, 0], b[:, 1]))
 
 
 def _check_stationary(obj: Objective, local: LocalOutcome, lo: np.ndarray, hi: np.ndarray) -> LocalOutcome:

@@ -22,7 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "moment_noise", "search_candidates"]
+from ..lqg import SearchPlan
+
+__all__ = [
+    "cosinor_design", "cosinor_fit", "auto_prior", "moment_theta", "moment_noise", "search_candidates",
+    "search_plan", "grid_plan", "GRID_LAMBDA_TAU", "GRID_SIGMA_FACTORS", "FIRST_CELLS",
+]  # fmt: skip
 
 
 def cosinor_design(k: np.ndarray, tau: float, period: float, harmonics: int = 1) -> np.ndarray:
@@ -45,16 +50,22 @@ def cosinor_fit(
     cov : ordinary least-squares covariance s^2 (X^T X)^-1 (via lstsq, no inverse)
     resid_var : float, residual variance s^2
     """
-    k = np.flatnonzero(np.isfinite(z))
-    X = cosinor_design(k, tau, period, harmonics)
-    coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
-    dof = max(k.size - X.shape[1], 1)
-    resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
+    coef, resid_var, X = _cosinor_coef(z, tau, period, harmonics)
     # (X^T X)^-1 from the R factor of X: solve, never invert explicitly
     r = np.linalg.qr(X, mode="r")
     rinv = np.linalg.solve(r, np.eye(X.shape[1]))
     cov = resid_var * (rinv @ rinv.T)
     return coef, cov, resid_var
+
+
+def _cosinor_coef(z: np.ndarray, tau: float, period: float, harmonics: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """The coefficients and residual variance of :func:`cosinor_fit`, and its design matrix."""
+    k = np.flatnonzero(np.isfinite(z))
+    X = cosinor_design(k, tau, period, harmonics)
+    coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
+    dof = max(k.size - X.shape[1], 1)
+    resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
+    return coef, resid_var, X
 
 
 #: Inflation of the cosinor's OLS covariance in the "auto" prior used for filtering and
@@ -114,15 +125,18 @@ def moment_theta(
     """
     k = np.flatnonzero(np.isfinite(z))
     if coef is None:
-        coef, _, _ = cosinor_fit(z, tau, period, harmonics)
+        coef, _, _ = _cosinor_coef(z, tau, period, harmonics)
     e = np.full(z.shape[0], np.nan)
     e[k] = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
-    e = e - np.nanmean(e)
-    var0 = float(np.nanmean(e * e))
+    complete = k.size == z.shape[0]  # then every residual and product is finite: no selection to make
+    mean = np.mean if complete else np.nanmean  # the same sum and count when nothing is missing
+    e = e - mean(e)
+    var0 = float(mean(e * e))
     lags, acov = [], []
     for L in range(1, max_lag + 1):
         prod = e[L:] * e[:-L]
-        prod = prod[np.isfinite(prod)]
+        if not complete:
+            prod = prod[np.isfinite(prod)]
         if prod.size < 8:
             break
         c = float(prod.mean())
@@ -153,22 +167,63 @@ def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
     5 % of c(0). Only a start for the search (docs/accuracy.md, "The measurement noise R
     as a parameter").
     """
-    _, _, resid_var = cosinor_fit(z, tau, period)
-    sig = moment_theta(z, tau=tau, period=period, R=0.0)[1]
+    coef, resid_var, _ = _cosinor_coef(z, tau, period, 1)
+    sig = moment_theta(z, tau=tau, period=period, R=0.0, coef=coef)[1]
     return float(max(resid_var - sig * sig, 0.05 * resid_var))
+
+
+#: The rows of the search grid: lambda tau (correlation times from 55 h to 3 min at tau = 5 min).
+GRID_LAMBDA_TAU = (1.5e-3, 1.5e-2, 1.5e-1, 1.5)
+#: The columns of the search grid: sigma / s0, s0 the residual scale.
+GRID_SIGMA_FACTORS = (1.0 / 3.0, 1.0, 3.0)
+#: The grid cells (row, column) that :func:`grid_plan` evaluates first: lambda tau 1.5e-2 and
+#: 0.15 with sigma s0 and 3 s0, the cells where the best candidate lies in the Table-1 Monte
+#: Carlo (docs/accuracy.md, "The start search"); the descent from them reaches the others.
+FIRST_CELLS = ((1, 1), (1, 2), (2, 1), (2, 2))
 
 
 def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> np.ndarray:
     """Deterministic starting candidates for :func:`aqf.identify`'s search (rows of theta).
 
-    The moment estimate of :func:`moment_theta` and a 4 x 3 log-grid: lambda tau in
-    {1.5e-3, 1.5e-2, 1.5e-1, 1.5} (correlation times from 55 h to 3 min at tau = 5 min),
-    sigma = s0 x {1/3, 1, 3} with s0 = sqrt(max(var(e) - R, R)) the residual scale.
+    Row 0 the moment estimate of :func:`moment_theta`, then a 4 x 3 log-grid row by row:
+    lambda tau in :data:`GRID_LAMBDA_TAU`, sigma = s0 x :data:`GRID_SIGMA_FACTORS` with
+    s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
-    coef, _, resid_var = cosinor_fit(z, tau, period, harmonics)
+    coef, resid_var, _ = _cosinor_coef(z, tau, period, harmonics)
     theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics, coef=coef)
     s0 = float(np.sqrt(max(resid_var - R, R)))
-    lams = np.array([1.5e-3, 1.5e-2, 1.5e-1, 1.5]) / tau
-    sigs = s0 * np.array([1.0 / 3.0, 1.0, 3.0])
+    lams = np.array(GRID_LAMBDA_TAU) / tau
+    sigs = s0 * np.array(GRID_SIGMA_FACTORS)
     grid = np.array([[lam, sig] for lam in lams for sig in sigs])
     return np.vstack([theta_m[None, :], grid])
+
+
+def grid_plan(candidates: np.ndarray) -> SearchPlan:
+    """The search plan over candidates laid out as :func:`search_candidates` gives them.
+
+    First the moment estimate (row 0) and the grid cells :data:`FIRST_CELLS`; a grid
+    cell's neighbours are the (up to 8) cells adjacent to it, so the search descends on
+    the grid from the best first cell until no adjacent cell is better (a local minimum
+    of the grid), and the moment estimate, when it is the best, ends the search.
+    Rows beyond the grid are evaluated first and have no neighbours.
+    """
+    n_rows, n_cols = len(GRID_LAMBDA_TAU), len(GRID_SIGMA_FACTORS)
+
+    def index(i: int, j: int) -> int:
+        return 1 + n_cols * i + j
+
+    grid = range(1, 1 + n_rows * n_cols)
+    neighbours = [()] + [
+        tuple(index(i + di, j + dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+              if (di, dj) != (0, 0) and 0 <= i + di < n_rows and 0 <= j + dj < n_cols)
+        for i, j in (divmod(k - 1, n_cols) for k in grid)
+    ]  # fmt: skip
+    extra = tuple(range(1 + n_rows * n_cols, len(candidates)))
+    neighbours += [()] * len(extra)
+    first = (0,) + tuple(index(i, j) for i, j in FIRST_CELLS) + extra
+    return SearchPlan(np.asarray(candidates, dtype=float), first, tuple(neighbours))
+
+
+def search_plan(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> SearchPlan:
+    """:func:`search_candidates` with the order of :func:`grid_plan`."""
+    return grid_plan(search_candidates(z, tau=tau, period=period, R=R, harmonics=harmonics))
