@@ -12,11 +12,11 @@ the likelihood (it is even in sigma, so its log-gradient is O(sigma^2) at the pa
 theta0 and a gradient method stops there at once). Before the local search, the
 objective is therefore evaluated (values only, about a third of a full pass each) at
 theta0 and at deterministic candidates that the model derives from the data
-(``model.search_candidates``; for the 4dDRCM a moment estimate from the cosinor
+(``model.search_plan``; for the 4dDRCM a moment estimate from the cosinor
 residuals and a 4 x 3 log-grid scaled by them); the local optimizer starts from the best
-value found. Not every candidate is evaluated: the model's plan
-(``model.search_plan``, :class:`aqf.lqg.SearchPlan`; every candidate when it has none)
-names a first round, evaluated with theta0 as the lanes of one compiled call
+value found. Not every candidate need be evaluated: the model's plan
+(:class:`aqf.lqg.SearchPlan`; ``SearchPlan.every`` evaluates all of them) names a first
+round, evaluated with theta0 as the lanes of one compiled call
 (:meth:`aqf.objective.Objective.values_only`, :mod:`aqf._lockstep`: each lane is the
 one-by-one pass bit for bit, its value the same to 1e-12), and the neighbours of each
 candidate, evaluated a round at a time while the best so far has some not yet evaluated
@@ -287,14 +287,8 @@ def _descend(obj: Objective, plan: SearchPlan, u0: np.ndarray) -> int | None:
 
 
 def _plan(problem: Problem, b: np.ndarray) -> SearchPlan:
-    """The model's search plan (every candidate first when it has none), the candidates
-    (rows of theta) clipped to the bounds."""
-    model = problem.model
-    if hasattr(model, "search_plan"):
-        plan = model.search_plan(problem.z)
-    else:
-        cand = model.search_candidates(problem.z)
-        plan = SearchPlan(cand, tuple(range(len(cand))), ((),) * len(cand))
+    """The model's search plan, the candidates (rows of theta) clipped to the bounds."""
+    plan = problem.model.search_plan(problem.z)
     cand = np.asarray(plan.candidates, dtype=float).reshape(-1, b.shape[0])
     return plan._replace(candidates=np.clip(cand, b[:, 0], b[:, 1]))
 

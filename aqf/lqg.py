@@ -124,6 +124,12 @@ class SearchPlan(NamedTuple):
     neighbours: tuple[tuple[int, ...], ...]
     """Per candidate, those evaluated next when it holds the best value so far."""
 
+    @classmethod
+    def every(cls, candidates) -> "SearchPlan":
+        """The plan that evaluates every candidate in the first round (the best of all)."""
+        candidates = np.asarray(candidates, dtype=float)
+        return cls(candidates, tuple(range(len(candidates))), ((),) * len(candidates))
+
 
 @runtime_checkable
 class ParametrisedModel(Protocol):
@@ -153,6 +159,10 @@ class ParametrisedModel(Protocol):
     scale_parameter: int | None
     """Index in theta of the process-noise scale that the AQF may leave unidentified
     (``identify``'s scale fallback fixes it by mean(r^2 / B) = 1), or None."""
+
+    constant_mean: bool
+    """Whether the daily mean is constant over the series (no process noise on it), so that
+    the per-day means of :func:`aqf.scan_steps` differ only by the steps it finds."""
 
     noise_parameter: int | None
     """Index in theta of the measurement-noise variance R when theta includes it, or None.
@@ -194,11 +204,10 @@ class ParametrisedModel(Protocol):
     def min_samples(self) -> int:
         """The fewest measured samples that a series needs for the identification."""
 
-    def search_candidates(self, z: np.ndarray) -> np.ndarray:
-        """(c, p) starting candidates for the identification's search, derived from the
-        series ``z`` ((N, m)) alone, inside ``default_bounds()``. A model may also give a
-        ``search_plan(z)`` (:class:`SearchPlan`, the same candidates with the order of
-        their evaluation); without one the search evaluates all of them."""
+    def search_plan(self, z: np.ndarray) -> SearchPlan:
+        """The starting candidates of the identification's search, derived from the series
+        ``z`` ((N, m)) alone, inside ``default_bounds()``, with the order of their evaluation
+        (:class:`SearchPlan`; ``SearchPlan.every(candidates)`` evaluates all of them)."""
 
     @property
     def readout(self) -> StateReadout:

@@ -211,9 +211,7 @@ def step_threshold(corr: np.ndarray, false_step_rate: float = FALSE_STEP_RATE) -
     return float(np.quantile(np.concatenate(maxima), 1.0 - false_step_rate))
 
 
-def _check_options(model: ParametrisedModel, false_step_rate, max_steps) -> None:
-    if getattr(model, "drift", False):
-        raise InputError("the step scan needs a constant daily mean: a model without drift", field="model")
+def _check_options(false_step_rate, max_steps) -> None:
     if isinstance(false_step_rate, bool) or not (isinstance(false_step_rate, (int, float)) and 0.0 < false_step_rate < 1.0):
         raise InputError(f"false_step_rate must be a number in (0, 1), got {false_step_rate!r}",
                          field="false_step_rate")  # fmt: skip
@@ -263,7 +261,7 @@ def scan_steps(
         ``start`` that is not a datetime (or naive with ``tz``), a bad ``tau`` or ``tz``;
         and whatever :func:`aqf.identify` raises for the series (too short, unobservable).
     """
-    _check_options(model, false_step_rate, max_steps)
+    _check_options(false_step_rate, max_steps)
     return decide(scan_fits(model, z, start=start, tau=tau, tz=tz), false_step_rate, max_steps)
 
 
@@ -291,11 +289,11 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
               tz: str | tzinfo | None = None) -> ScanFits:  # fmt: skip
     """The MLE fit without a step and the refit and statistic of each candidate midnight
     (module docstring, "The scan"); the arguments are those of :func:`scan_steps`."""
-    if getattr(model, "drift", False):
+    if not model.constant_mean:
         raise InputError("the step scan needs a constant daily mean: a model without drift", field="model")
     if not isinstance(start, datetime):
         raise InputError(f"start must be a datetime, got {type(start).__name__}", field="start")
-    tau = float(getattr(model, "tau", math.nan) if tau is None else tau)
+    tau = float(model.tau if tau is None else tau)
     if not (math.isfinite(tau) and tau > 0):
         raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
     problem = prepare(model, z, purpose="estimate")
@@ -329,7 +327,7 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
 def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1) -> StepScan:
     """The steps and per-day rows of :func:`scan_fits` at the threshold of ``false_step_rate``
     (module docstring, "The threshold", "Per-day rows")."""
-    _check_options(fits.model, false_step_rate, max_steps)
+    _check_options(false_step_rate, max_steps)
     model, zz, theta_0 = fits.model, fits.z, fits.theta_0
     candidates = tuple(fits.day_list[d] for d in fits.first_days)
 

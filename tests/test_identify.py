@@ -257,7 +257,7 @@ def test_drift_plan_is_the_plan_per_drift_value_with_twins():
         assert set(plan.neighbours[c + i]) == {c + k for k in base.neighbours[i]} | {i}
 
 
-def test_a_model_without_a_plan_has_every_candidate_evaluated():
+def test_a_plan_of_every_candidate_has_every_candidate_evaluated():
     import sys
     from pathlib import Path
 
@@ -267,7 +267,7 @@ def test_a_model_without_a_plan_has_every_candidate_evaluated():
     model = Ar1Level()
     z = aqf.simulate(Ar1Level(u_star=36.0), (0.01, 0.3), 288, seed=1)
     fit = aqf.identify(model, z)
-    assert fit.n_search_evaluations == 1 + len(model.search_candidates(z))
+    assert fit.n_search_evaluations == 1 + len(model.search_plan(z).candidates)
 
 
 def test_search_keeps_out_of_the_large_sigma_valley():

@@ -171,6 +171,10 @@ class Drcm:
         return self.base.noise_parameter
 
     @property
+    def constant_mean(self) -> bool:
+        return not self.drift
+
+    @property
     def observability_indices(self) -> tuple[int, ...]:
         return (self.n,)
 

@@ -190,6 +190,10 @@ class Drcm4:
         return 2 if self.estimates_noise else None
 
     @property
+    def constant_mean(self) -> bool:
+        return True  # x4 has no process noise
+
+    @property
     def _prior_R(self) -> float:
         """The R given to the "auto" prior (which does not depend on it): the paper's when estimated."""
         return R_PAPER if self.estimates_noise else float(self.R)

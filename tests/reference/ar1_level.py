@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from aqf.errors import InputError, ParameterDomainError
-from aqf.lqg import LqgSystem, Purpose, Rhythm, StateReadout, check_theta
+from aqf.lqg import LqgSystem, Purpose, Rhythm, SearchPlan, StateReadout, check_theta
 
 _LEVEL_WINDOW_MIN = 60.0
 
@@ -49,6 +49,7 @@ class Ar1Level:
     observability_indices = (2,)
     scale_parameter = 1
     noise_parameter = None
+    constant_mean = True
     readout = StateReadout(daily_mean=np.array([0.0, 1.0]), circadian=None, deviation=np.array([1.0, 0.0]))
 
     def prior_for(self, purpose: Purpose, z: np.ndarray) -> "Ar1Level":
@@ -81,11 +82,11 @@ class Ar1Level:
     def min_samples(self) -> int:
         return 2 * 2
 
-    def search_candidates(self, z: np.ndarray) -> np.ndarray:
-        """A 3 x 3 log-grid: lambda tau in {0.015, 0.15, 1.5}, sigma = s0 x {1/3, 1, 3}."""
+    def search_plan(self, z: np.ndarray) -> SearchPlan:
+        """A 3 x 3 log-grid, every cell evaluated: lambda tau in {0.015, 0.15, 1.5}, sigma = s0 x {1/3, 1, 3}."""
         z = np.asarray(z, dtype=float).reshape(-1)
         s0 = math.sqrt(max(float(np.nanvar(z)) - self.R, self.R))
-        return np.array([[lt / self.tau, s0 * f] for lt in (0.015, 0.15, 1.5) for f in (1.0 / 3.0, 1.0, 3.0)])
+        return SearchPlan.every([[lt / self.tau, s0 * f] for lt in (0.015, 0.15, 1.5) for f in (1.0 / 3.0, 1.0, 3.0)])
 
     def rhythm(self, x: np.ndarray, index: int) -> Rhythm | None:
         return None  # no circadian wave
