@@ -44,7 +44,7 @@ def _step_scan(model: aqf.Drcm, z: np.ndarray, est: aqf.Estimate, start: Any, in
     """The per-day answers of a series over more than one local day with a constant daily mean:
     the steps at local midnights (:func:`aqf.scan_steps`, its default 5 % false-step rate);
     None for one local day or a drifting mean (the rows are then the estimate's)."""
-    if model.drift or est.days is None or len(est.days) < 2:
+    if not model.constant_mean or est.days is None or len(est.days) < 2:
         return None
     return aqf.scan_steps(model, z, start=start, tau=interval, tz=timezone)
 
