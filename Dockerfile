@@ -9,21 +9,25 @@
 # and write every FROM line as  FROM python:3.11-slim@sha256:<digest>  (the tag alone moves with
 # each Debian and Python patch release).
 #
-# Stages: `deps` installs the dependencies into a virtual environment (a layer keyed on the
-# dependency list alone, so a change of the code does not reinstall numpy/scipy/numba); `wheel`
-# builds the project's wheel; the runtime stage copies the environment and installs the wheel
-# offline. The runtime image has no pip cache, no source tree, no build tools and no pip inside
-# the environment; every dependency is a binary wheel, so no stage needs a compiler.
+# Stages: `deps` installs the service's dependencies into a virtual environment (a layer keyed on
+# the dependency list alone, so a change of the code does not reinstall numpy/scipy/numba); `wheel`
+# builds the project's wheel; the runtime stage copies the environment, installs the wheel
+# offline, compiles the kernels, and only then adds the optional dependency groups. Every layer
+# up to the compiled kernels is the same for every AQF_EXTRAS, so building the default image and
+# the compose stack's (AQF_EXTRAS=celery) compiles the kernels once. The runtime image has no pip
+# cache, no source tree, no build tools and no pip inside the environment; every dependency is
+# a binary wheel, so no stage needs a compiler.
 
-# The requirement list alone, so that the dependency layer below is rebuilt only when the
-# dependencies change, not for any other edit of pyproject.toml.
+# The requirement lists alone, so that the dependency layers below are rebuilt only when the
+# dependencies change, not for any other edit of pyproject.toml: requirements.txt (the
+# service's own) and extras.txt (the optional groups).
 # AQF_EXTRAS: the optional dependency groups to install, comma-separated; docker-compose.yml
 # builds with "celery" (Celery with its Redis and AMQP clients, and psycopg).
 FROM python:3.11-slim AS requirements
 ARG AQF_EXTRAS=postgres
 WORKDIR /src
 COPY pyproject.toml ./
-RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; extras = [d for e in '${AQF_EXTRAS}'.split(',') for d in p['optional-dependencies'][e]]; print('\n'.join(p['dependencies'] + extras))" > requirements.txt
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; extras = [d for e in '${AQF_EXTRAS}'.split(',') if e for d in p['optional-dependencies'][e]]; open('requirements.txt', 'w').write('\n'.join(p['dependencies']) + '\n'); open('extras.txt', 'w').write('\n'.join(extras) + '\n')"
 
 FROM python:3.11-slim AS deps
 ENV PIP_NO_CACHE_DIR=1 \
@@ -59,8 +63,7 @@ COPY --from=deps /opt/aqf /opt/aqf
 COPY --from=wheel /wheels /tmp/wheels
 RUN pip --python /opt/aqf/bin/python install --no-cache-dir --no-index --no-deps --disable-pip-version-check \
         /tmp/wheels/*.whl \
-    && rm -rf /tmp/wheels \
-    && python -c "import aqf, app.cli, scipy.optimize, scipy.stats, numba, matplotlib.pyplot, psycopg"
+    && rm -rf /tmp/wheels
 
 USER aqf
 ENV AQF_DATABASE_URL=sqlite:////data/aqf.sqlite3 \
@@ -69,6 +72,16 @@ ENV AQF_DATABASE_URL=sqlite:////data/aqf.sqlite3 \
 # (the installed package directory is root-owned, so numba uses NUMBA_CACHE_DIR). A host whose
 # CPU differs from the build machine's compiles once more at its first start and caches that.
 RUN python -c "import aqf; aqf.warmup()"
+
+# The optional groups of AQF_EXTRAS on top (they change neither numba nor the kernels' sources,
+# so the cache above stays valid), then every module the service imports.
+USER root
+COPY --from=requirements /src/extras.txt /tmp/extras.txt
+RUN pip --python /opt/aqf/bin/python install --no-cache-dir --disable-pip-version-check -r /tmp/extras.txt \
+    && find /opt/aqf/lib -type d -name tests -prune -exec rm -rf {} + \
+    && rm /tmp/extras.txt \
+    && python -c "import aqf, app.cli, scipy.optimize, scipy.stats, numba, matplotlib.pyplot, psycopg"
+USER aqf
 WORKDIR /home/aqf
 VOLUME ["/data"]
 EXPOSE 8000

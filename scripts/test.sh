@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# One command: set up .venv and run the whole test suite.
+# One command: set up .venv and run the whole test suite, in parallel over the machine's cores
+# (pytest-xdist, at most 4 workers; tests/conftest.py groups what must stay in one worker).
+# Serially: scripts/test.sh -n 0. Any other pytest argument is passed through.
 # Starts the machine's PostgreSQL, Redis and RabbitMQ if they are installed but not running
 # (the store and scale-out tests use them; under CI=true a missing server fails those tests).
 set -euo pipefail
@@ -21,7 +23,7 @@ if command -v rabbitmq-server >/dev/null 2>&1 && ! (exec 3<>/dev/tcp/127.0.0.1/5
     done
 fi
 set +e
-.venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest -n auto --maxprocesses=4 --dist loadgroup --no-loadscope-reorder "$@"
 rc=$?
 set -e
 # pytest exits 5 when it collected no test: that is a failure of the suite, not a pass.
