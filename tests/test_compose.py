@@ -46,7 +46,7 @@ WORKERS = 2
 BUILD_TIMEOUT = 900
 HEALTHY_TIMEOUT = 240  # per container: start periods of 60 s, probes every 10-15 s, a loaded machine
 UP_TIMEOUT = 300  # `up` waits for the health of what each service depends on
-KILL_TIMEOUT = 120  # until a worker holds leases on jobs of the batch
+KILL_TIMEOUT = 300  # until a worker holds leases on jobs of the batch (the suite's other worker shares the CPU)
 BATCH_TIMEOUT = 300
 DOWN_TIMEOUT = 180
 
