@@ -47,6 +47,7 @@ BUILD_TIMEOUT = 900
 HEALTHY_TIMEOUT = 240  # per container: start periods of 60 s, probes every 10-15 s, a loaded machine
 UP_TIMEOUT = 300  # `up` waits for the health of what each service depends on
 KILL_TIMEOUT = 300  # until a worker holds leases on jobs of the batch (the suite's other worker shares the CPU)
+SETTLE_SECONDS = 1.0  # after pausing a worker: what PostgreSQL received from it before it froze is committed by then
 BATCH_TIMEOUT = 300
 DOWN_TIMEOUT = 180
 
@@ -165,25 +166,34 @@ def _all_jobs(client: httpx.Client, batch_id: str) -> list[dict]:
 def _kill_a_worker_holding_leases(stack: Stack, batch_id: str) -> tuple[str, str, set[str]]:
     """SIGKILL the first worker container seen holding leases on the batch's jobs.
 
+    The container is paused (frozen: it can start no statement) while its leases are read, and
+    killed as it stands, so the jobs returned are those it held when it died; when it
+    finished them between the poll and the pause, it runs on and the poll goes on.
+
     Returns (killed container, its hostname, the job ids it held when it died).
     """
     hosts = {docker("inspect", "--format", "{{.Config.Hostname}}", n).stdout.strip(): n
              for n in stack.containers("worker")}
     deadline = time.monotonic() + KILL_TIMEOUT
     while True:
+        assert time.monotonic() < deadline, "no worker took a job of the batch"
         holders = {row[0].split(":", 1)[0] for row in stack.psql(
             f"SELECT worker_id FROM jobs WHERE batch_id = '{batch_id}' AND status = 'running'")}
         victims = sorted(holders & hosts.keys())
-        if victims:
+        if not victims:
+            time.sleep(0.2)
+            continue
+        host = victims[0]
+        docker("pause", hosts[host])
+        time.sleep(SETTLE_SECONDS)  # a commit it sent before it froze lands first
+        held = {row[0] for row in stack.psql(
+            f"SELECT id FROM jobs WHERE batch_id = '{batch_id}' AND status = 'running' AND worker_id LIKE '{host}:%'")}
+        if held:
             break
-        assert time.monotonic() < deadline, "no worker took a job of the batch"
-        time.sleep(0.2)
-    host = victims[0]
+        docker("unpause", hosts[host])
     docker("kill", hosts[host])
     while docker("inspect", "--format", "{{.State.Running}}", hosts[host]).stdout.strip() == "true":
         time.sleep(0.1)
-    held = {row[0] for row in stack.psql(
-        f"SELECT id FROM jobs WHERE batch_id = '{batch_id}' AND status = 'running' AND worker_id LIKE '{host}:%'")}
     return hosts[host], host, held
 
 
