@@ -39,6 +39,9 @@ from docker_helpers import COMMAND_TIMEOUT, docker, require_engine_and_base, sta
 pytestmark = pytest.mark.docker
 
 SUBJECTS = 100
+# Four days per subject: each job also scans three local midnights for steps (a few tenths of a
+# second), so the batch runs long enough for a worker to be caught holding its jobs.
+SUBJECT_SAMPLES = 4 * 288
 API_REPLICAS = 2
 WORKERS = 2
 # Bounded waits (seconds). A cold build installs the dependencies and compiles the kernels; a
@@ -181,6 +184,8 @@ def _kill_a_worker_holding_leases(stack: Stack, batch_id: str) -> tuple[str, str
             f"SELECT worker_id FROM jobs WHERE batch_id = '{batch_id}' AND status = 'running'")}
         victims = sorted(holders & hosts.keys())
         if not victims:
+            left = stack.psql(f"SELECT count(*) FROM jobs WHERE batch_id = '{batch_id}' AND status <> 'succeeded'")
+            assert left[0][0] != "0", "the batch finished before a worker could be seen holding its jobs"
             time.sleep(0.2)
             continue
         host = victims[0]
@@ -201,7 +206,7 @@ def test_batch_survives_a_killed_worker(stack):
     assert len(stack.containers("api")) == API_REPLICAS
     workers = stack.containers("worker")
     assert len(workers) == WORKERS
-    subjects = {f"S{i:03d}": simulated(seed=2000 + i) for i in range(SUBJECTS)}
+    subjects = {f"S{i:03d}": simulated(seed=2000 + i, n=SUBJECT_SAMPLES) for i in range(SUBJECTS)}
     with stack.client(0) as api0, stack.client(1) as api1:
         t0 = time.monotonic()
         created = submit_csv_batch(api0, subjects)
