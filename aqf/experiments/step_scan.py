@@ -12,7 +12,7 @@ the fits and the default decision.
 
 Per scenario: the per-day mean RMS against the day's u* (over days and seeds), the
 coverage of the per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 %
-interval excludes 0, the issue's definition), "false step" (some other day-to-day
+interval excludes 0), "false step" (some other day-to-day
 change's interval excludes 0), the median threshold, the median number of steps, and the
 CPU seconds per series (time.process_time of the worker).
 
