@@ -60,14 +60,21 @@ _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
+def _window_length(rows_k):
+    """The window length s = max k_r + 1 of the rows of W*."""
+    s = 0
+    for r in range(rows_k.shape[0]):
+        if rows_k[r] + 1 > s:
+            s = rows_k[r] + 1
+    return s
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
 def _window_matrix(Phi, H, rows_j, rows_k, W):
     """W* (eq. 7) into W: row r is H[j_r] Phi^k_r; returns the window length s = max k_r + 1."""
     n = Phi.shape[0]
     nr = rows_j.shape[0]
-    s = 0
-    for r in range(nr):
-        if rows_k[r] + 1 > s:
-            s = rows_k[r] + 1
+    s = _window_length(rows_k)
     for r in range(nr):
         for c in range(n):
             if rows_k[r] == 0:
@@ -352,10 +359,7 @@ def _lanes_411(objective, Phi, Gamma, H, Q, R, x0bar, Pi0, z, rows_j, rows_k, bu
     lane's value from its sums (the reductions of :func:`_lane_value`, the same order)."""
     L, N = z.shape[0], z.shape[1]
     nr = rows_k.shape[0]
-    s = 0
-    for r in range(nr):
-        if rows_k[r] + 1 > s:
-            s = rows_k[r] + 1
+    s = _window_length(rows_k)
     consts = np.empty((_CONST_SLOTS, WIDTH))
     work = np.empty((_WORK_SLOTS, WIDTH))
     zT = np.empty((N, WIDTH))
