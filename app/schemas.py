@@ -199,13 +199,19 @@ class SeriesCreated(BaseModel):
 
 # ----------------------------------------------------------------------------- configs
 class ThetaIn(_In):
-    lambda_: FiniteFloat = Field(alias="lambda", description="per minute")
-    sigma: FiniteFloat = Field(description="Cel")
+    lambda_: FiniteFloat = Field(default=1e-4, alias="lambda", description="per minute")
+    sigma: FiniteFloat = Field(default=1e-4, description="Cel")
+    noise_std: PositiveFinite | None = Field(
+        default=None, description="Cel, with noise 'estimate': the start of sqrt(R); the model's start on the "
+                                  "series when absent")
 
 
 class BoundsIn(_In):
-    lambda_: tuple[FiniteFloat, FiniteFloat] = Field(alias="lambda")
-    sigma: tuple[FiniteFloat, FiniteFloat]
+    lambda_: tuple[FiniteFloat, FiniteFloat] | None = Field(default=None, alias="lambda")
+    sigma: tuple[FiniteFloat, FiniteFloat] | None = None
+    noise_std: tuple[PositiveFinite, PositiveFinite] | None = Field(
+        default=None, description="Cel, with noise 'estimate': the bounds of sqrt(R); from the floor of the data's "
+                                  "resolution when absent")
 
 
 class ModelConfigCreate(_In):

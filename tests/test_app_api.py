@@ -250,6 +250,12 @@ def test_bad_unknown_model(app_client):
     ({"prior": "auto", "u_star": 36.0}, "u_star"),
     ({"timezone": "Europe/Berlinn"}, "timezone"),
     ({"timezone": "../etc/passwd"}, "timezone"),
+    ({"theta0": {"noise_std": -0.1}}, "theta0.noise_std"),
+    ({"bounds": {"noise_std": [0.0, 0.3]}}, "bounds.noise_std"),
+    ({"bounds": {"noise_std": [0.3, 0.2]}}, "bounds.noise_std"),
+    ({"theta0": {"noise_std": 3.0}}, "theta0.noise_std"),  # outside the model's default bounds of R
+    ({"noise": "fixed", "theta0": {"noise_std": 0.1}}, "theta0.noise_std"),
+    ({"R": 0.01, "bounds": {"noise_std": [0.05, 0.2]}}, "bounds.noise_std"),
 ])
 def test_bad_theta0_or_bounds_outside_domain(app_client, cfg, field):
     assert_problem(app_client.post("/v1/model-configs", json=cfg), 422, field)
@@ -264,6 +270,15 @@ def test_bad_theta0_or_bounds_outside_domain(app_client, cfg, field):
 def test_bad_unobservable_config(app_client, cfg, field):
     doc = assert_problem(app_client.post("/v1/model-configs", json=cfg), 422, field)
     assert "observable" in doc["detail"]
+
+
+def test_estimated_noise_start_and_bounds_as_noise_std(app_client):
+    cfg = app_client.post("/v1/model-configs", json={
+        "theta0": {"noise_std": 0.2}, "bounds": {"sigma": [1e-4, 2.0], "noise_std": [0.05, 0.4]}}).json()
+    assert cfg["theta0"] == {"lambda": 1e-4, "sigma": 1e-4, "noise_std": 0.2}
+    assert cfg["bounds"] == {"sigma": [1e-4, 2.0], "noise_std": [0.05, 0.4]}
+    default = app_client.post("/v1/model-configs", json={"theta0": {"lambda": 1e-3, "sigma": 0.1}}).json()
+    assert default["theta0"] == {"lambda": 1e-3, "sigma": 0.1} and default["bounds"] is None
 
 
 def test_library_errors_name_the_inline_config_fields(app_client):

@@ -30,6 +30,9 @@ EXPLICIT = {"prior": "explicit", "x0bar": [0.5, -0.5, 0.0, 36.0],
     ({"optimizer": "lbfgsb", "theta0": {"lambda": 1e-3, "sigma": 0.1},
       "bounds": {"lambda": [1e-5, 0.5], "sigma": [1e-3, 3.0]}},
      {}, {"optimizer": "lbfgsb", "theta0": (1e-3, 0.1), "bounds": ((1e-5, 0.5), (1e-3, 3.0))}),
+    # an estimated noise's start and bounds, given as its std: the library takes their squares
+    ({"theta0": {"lambda": 1e-3, "sigma": 0.1, "noise_std": 0.2}, "bounds": {"noise_std": [0.15, 0.5]}},
+     {}, {"theta0": (1e-3, 0.1, 0.2**2), "bounds": ((1e-6, 1.0), (1e-6, 10.0), (0.15**2, 0.5**2))}),
 ])
 def test_run_job_equals_aqf(cfg, model_kw, fit_kw):
     values: list = simulated(seed=41, n=400)
@@ -41,7 +44,7 @@ def test_run_job_equals_aqf(cfg, model_kw, fit_kw):
     # the service's default: the noise estimated (theta = lambda, sigma, R) unless the config fixes it
     model = aqf.Drcm4(**{"tau": 5.0, "period": 1440.0, "R": "estimate", "prior": "auto", **model_kw})
     z = np.array([np.nan if v is None else v for v in values])
-    if model.estimates_noise and "theta0" in fit_kw:  # R's start and bounds: the model's, on this series
+    if model.estimates_noise and "theta0" in fit_kw and len(fit_kw["theta0"]) == 2:  # R's: the model's, on this series
         resolved = model.prior_for("aqf", z[:288])
         fit_kw = {**fit_kw, "theta0": fit_kw["theta0"] + (resolved.default_theta0()[2],),
                   "bounds": fit_kw["bounds"] + (tuple(resolved.default_bounds()[2]),)}

@@ -33,6 +33,7 @@ import aqf.io.timeparse
 
 from ..problems import ProblemError, field_error, invalid, pydantic_errors, unobservable
 from ..schemas import ModelConfigCreate
+from .results import public_names
 
 DEFAULT_THETA0 = (1e-4, 1e-4)
 DEFAULT_R = 0.125**2
@@ -87,6 +88,12 @@ def request_format_errors(cfg: ModelConfigCreate, *, prefix: str = "") -> list[d
         given = "R" if cfg.R is not None else "noise_std"
         errors.append(field_error(f"{p}noise", f"noise 'estimate' goes without {given} (R and noise_std fix the "
                                                "noise: give \"noise\": \"fixed\" or leave noise out)"))
+    estimated = cfg.noise == "estimate" or (cfg.noise is None and cfg.R is None and cfg.noise_std is None)
+    for part in ("theta0", "bounds"):
+        given = getattr(cfg, part)
+        if given is not None and given.noise_std is not None and not estimated:
+            errors.append(field_error(f"{p}{part}.noise_std", f"{part} of noise_std goes with noise 'estimate'; "
+                                                               "here the noise is fixed (R, noise_std or noise 'fixed')"))
     if cfg.prior == "explicit":
         for name, what in (("x0bar", "the prior mean"), ("Pi0", "the prior covariance")):
             if getattr(cfg, name) is None:
@@ -167,25 +174,32 @@ def fit_options(config: dict[str, Any], model: aqf.Drcm) -> dict[str, Any]:
     """Keyword arguments of :func:`aqf.identify` (and :func:`aqf.check_fit_options`) for a
     normalized config and the model it fits.
 
-    theta0 and bounds run over ``model.param_names``: the config's value where it names the
-    parameter (lambda, sigma), the model's default for the others (an estimated R, the
-    drift). Pass the model resolved on the data (``model.prior_for(...)``) so that the
+    theta0 and bounds run over the parameters as the result names them
+    (:func:`~app.domain.results.public_names`: an estimated R as ``noise_std``, squared here
+    into the variance the model takes): the config's value where it names the parameter,
+    the model's default for the others (the drift, and R when not given). Pass the model resolved on the data (``model.prior_for(...)``) so that the
     default bounds of R start at the floor of the data's resolution.
     """
     th = config.get("theta0") or {"lambda": DEFAULT_THETA0[0], "sigma": DEFAULT_THETA0[1]}
     given_bounds = config.get("bounds")
     theta0 = np.array(model.default_theta0(), dtype=float)
     bounds = np.array(model.default_bounds(), dtype=float)
-    for i, name in enumerate(model.param_names):
-        theta0[i] = th.get(name, theta0[i])
+    for i, name in enumerate(public_names(model)):
+        to_theta = _square if i == model.noise_parameter else float
+        if name in th:
+            theta0[i] = to_theta(th[name])
         if given_bounds is not None and name in given_bounds:
-            bounds[i] = given_bounds[name]
+            bounds[i] = [to_theta(v) for v in given_bounds[name]]
     return {
         "theta0": tuple(map(float, theta0)),
         "method": config.get("method") or "aqf",
         "optimizer": config.get("optimizer"),
         "bounds": None if given_bounds is None else tuple(tuple(map(float, b)) for b in bounds),
     }
+
+
+def _square(std: float) -> float:
+    return float(std) * float(std)  # a noise_std start or bound as the variance R the model takes
 
 
 def _parameter_at_fault(model: aqf.Drcm4, options: dict[str, Any], field: str) -> str | None:
@@ -196,7 +210,7 @@ def _parameter_at_fault(model: aqf.Drcm4, options: dict[str, Any], field: str) -
     defaults: the first one the library refuses for ``field`` is at fault.
     """
     default_bounds = np.asarray(model.default_bounds(), dtype=float)
-    for i, name in enumerate(model.param_names):
+    for i, name in enumerate(public_names(model)):
         theta0 = np.array(model.default_theta0(), dtype=float)
         theta0[i] = options["theta0"][i]
         bounds = default_bounds.copy()
@@ -262,6 +276,8 @@ def normalize_config(cfg: ModelConfigCreate, *, prefix: str = "") -> dict[str, A
     d = cfg.model_dump(by_alias=True)
     if d["theta0"] is None:
         d["theta0"] = {"lambda": DEFAULT_THETA0[0], "sigma": DEFAULT_THETA0[1]}
+    elif d["theta0"]["noise_std"] is None:  # the model's start on the series
+        del d["theta0"]["noise_std"]
     if d["noise"] is None:
         d["noise"] = "fixed" if cfg.R is not None or cfg.noise_std is not None else "estimate"
     if d["noise"] == "fixed" and d["R"] is None:
@@ -269,7 +285,7 @@ def normalize_config(cfg: ModelConfigCreate, *, prefix: str = "") -> dict[str, A
     if d["prior"] == "paper" and d["u_star"] is None:
         d["u_star"] = DEFAULT_U_STAR
     if d["bounds"] is not None:
-        d["bounds"] = {k: list(v) for k, v in d["bounds"].items()}
+        d["bounds"] = {k: list(v) for k, v in d["bounds"].items() if v is not None}
     if d["timezone"] is not None:
         try:
             aqf.io.timeparse.zone_info(d["timezone"], field="timezone")
