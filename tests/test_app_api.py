@@ -274,10 +274,10 @@ def test_bad_unobservable_config(app_client, cfg, field):
 
 def test_estimated_noise_start_and_bounds_as_noise_std(app_client):
     cfg = app_client.post("/v1/model-configs", json={
-        "theta0": {"noise_std": 0.2}, "bounds": {"sigma": [1e-4, 2.0], "noise_std": [0.05, 0.4]}}).json()
+        "theta0": {"noise_std": 0.2}, "bounds": {"sigma": [1e-4, 2.0], "noise_std": [0.05, 0.4]}}).json()["config"]
     assert cfg["theta0"] == {"lambda": 1e-4, "sigma": 1e-4, "noise_std": 0.2}
     assert cfg["bounds"] == {"sigma": [1e-4, 2.0], "noise_std": [0.05, 0.4]}
-    default = app_client.post("/v1/model-configs", json={"theta0": {"lambda": 1e-3, "sigma": 0.1}}).json()
+    default = app_client.post("/v1/model-configs", json={"theta0": {"lambda": 1e-3, "sigma": 0.1}}).json()["config"]
     assert default["theta0"] == {"lambda": 1e-3, "sigma": 0.1} and default["bounds"] is None
 
 

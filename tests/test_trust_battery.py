@@ -85,7 +85,8 @@ def _config_cases():
     cases += [
         ("POST", "/v1/model-configs", {"json": {"identification_window": "first " + "9" * 400 + " h"}},
          "identification_window"),
-        ("POST", "/v1/model-configs", {"json": {"theta0": {"lambda": 1e-3}}}, "theta0.sigma"),
+        ("POST", "/v1/model-configs", {"json": {"theta0": {"lambda": 1e-3, "noise_std": 0.0}}}, "theta0.noise_std"),
+        ("POST", "/v1/model-configs", {"json": {"theta0": {"lambda": 1e-3, "sigma": None}}}, "theta0.sigma"),
         ("POST", "/v1/model-configs", {"json": {"bounds": {"lambda": [1], "sigma": [0, 1]}}}, "bounds.lambda"),
         ("POST", "/v1/model-configs", {"json": {"tau": 1440.0}}, "tau"),
         ("POST", "/v1/model-configs", {"json": {"tau": 720.0}}, "period"),
