@@ -15,6 +15,7 @@ from pydantic import TypeAdapter, ValidationError
 from ..executor.base import Executor
 from ..problems import ProblemError, field_error, invalid, not_found, pydantic_errors, unsupported_media_type
 from ..schemas import BatchCreate, JobCreate
+from ..store.base import NewJob
 from ..store.tenant import TenantStore
 from .configs import check_observed, check_pair, normalize_config, samples_needed
 from .ingest import (JSON_FORMAT, Rejected, Upload, accepted_media_types, decode_json, format_of, normalize_json,
@@ -194,26 +195,30 @@ def submit_jobs(specs: list[JobSpec], *, store: TenantStore, executor: Executor,
 
     The quotas are checked first, then the executor is asked whether it can take jobs now (its
     broker may be down): when either refuses (429, 503 :class:`ExecutorUnavailable`), nothing
-    is stored. Callbacks are registered before any job is submitted, so none can finish
-    unannounced. The jobs are submitted together, so an executor can send a batch in chunks.
+    is stored. The new series and configs, the jobs, the batch and the callbacks are stored in
+    one transaction (a failure leaves none of them), the callbacks with their jobs, so none can
+    finish unannounced. The jobs are submitted together, so an executor can send a batch in chunks.
     """
     field = "jobs" if batch else "series"
     quotas.check_series([s.series for s in specs],
                         [f"jobs[{i}].series" if batch else "series" for i in range(len(specs))])
     quotas.check_submission(specs, store, field=field)
     executor.ensure_available()
-    new_series = [s for s in specs if s.series_id is None]
-    if new_series:
-        for s, rec in zip(new_series, store.create_series([s.series for s in new_series])):
-            s.series_id = rec["id"]
-    for s in specs:
-        if s.config_id is None:
-            s.config_id = store.create_config(s.config)["id"]
-    batch_id, jobs = store.create_jobs([(s.series_id, s.config_id) for s in specs], batch=batch)  # type: ignore[misc]
+    new_series: list[dict[str, Any]] = []
+    new_configs: list[dict[str, Any]] = []
+    new_jobs = [NewJob(_stored_or_new(s.series_id, s.series, new_series),
+                       _stored_or_new(s.config_id, s.config, new_configs), s.callback_url) for s in specs]
+    batch_id, jobs = store.create_submission(new_series, new_configs, new_jobs, batch=batch,
+                                             batch_callback_url=batch_callback_url)
     for spec, job in zip(specs, jobs):
-        if spec.callback_url:
-            store.set_webhook(f"job:{job['id']}", spec.callback_url)
-    if batch_id is not None and batch_callback_url:
-        store.set_webhook(f"batch:{batch_id}", batch_callback_url)
+        spec.series_id, spec.config_id = job["series_id"], job["config_id"]
     executor.submit_many([job["id"] for job in jobs])
     return batch_id, jobs
+
+
+def _stored_or_new(record_id: str | None, payload: dict[str, Any], new: list[dict[str, Any]]) -> str | int:
+    """The id of a stored record, or the index of ``payload`` appended to the ``new`` records."""
+    if record_id is not None:
+        return record_id
+    new.append(payload)
+    return len(new) - 1

@@ -26,6 +26,15 @@ class Claim(NamedTuple):
     config_id: str
 
 
+class NewJob(NamedTuple):
+    """A job of :meth:`JobStore.create_submission`: its series and its config, each the id of a
+    stored record or the index of a new one in that submission, and the URL of its webhook."""
+
+    series: str | int
+    config: str | int
+    callback_url: str | None = None
+
+
 class Outcome(NamedTuple):
     """How a run ended, as :meth:`JobStore.finish_jobs` writes it (see :meth:`JobStore.finish_job`)."""
 
@@ -81,6 +90,17 @@ class JobStore(ABC):
         """Persist jobs (status queued) for ``(series_id, config_id)`` pairs, in one transaction.
 
         With ``batch=True`` a batch record is created too; returns ``(batch_id, jobs)``.
+        """
+
+    @abstractmethod
+    def create_submission(self, series: list[dict[str, Any]], configs: list[dict[str, Any]], jobs: list[NewJob], *,
+                          batch: bool, batch_callback_url: str | None = None,
+                          owner: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
+        """Persist a submission in one transaction: the new ``series`` and ``configs``, one queued
+        job per :class:`NewJob`, with ``batch`` a batch record, and the webhooks of the jobs (and
+        of the batch) that give a URL. Either all of it is stored or, on an error, none of it.
+
+        Returns ``(batch_id, jobs)`` as :meth:`create_jobs` does.
         """
 
     @abstractmethod

@@ -15,7 +15,7 @@ import time
 import zlib
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from sqlalchemy import (
     JSON,
@@ -42,9 +42,9 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Engine, make_url
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 
-from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, Claim, InvalidCursor, JobStore, Outcome
+from .base import CANCELABLE_STATUSES, JOB_STATUSES, RUN_OUTCOMES, Claim, InvalidCursor, JobStore, NewJob, Outcome
 
 JsonType = JSON().with_variant(JSONB(), "postgresql")
 
@@ -99,6 +99,10 @@ jobs_t = Table(
     Column("failure_reason", String(200), nullable=True),
     Index("ix_jobs_order", "created_at", "id"),
 )
+#: The columns a new series and a new job are written with (the others are NULL).
+SERIES_WRITTEN = ("id", "owner", "subject_id", "created_at", "payload", "values_data")
+JOBS_WRITTEN = ("id", "owner", "batch_id", "series_id", "config_id", "status", "created_at", "attempts",
+                "dispatched_at")
 #: Columns of the series table added after its first version (nullable; see SqlStore.initialize).
 SERIES_COLUMNS = ("values_data",)
 LEASE_COLUMNS = ("worker_id", "lease_expires_at", "heartbeat_at", "not_before", "dispatched_at", "failure_reason")
@@ -293,6 +297,25 @@ class SqlStore(JobStore):
         metadata.create_all(self.engine)
         self._add_lease_columns()
         self._add_columns(series_t, SERIES_COLUMNS)
+        if not self.is_sqlite:
+            self._compress_values_with_lz4()
+
+    def _compress_values_with_lz4(self) -> None:
+        """PostgreSQL compresses a series' values (2.3 kB a subject-day, over its 2 kB threshold)
+        with lz4 instead of pglz: the same bytes kept (a reading with three decimals: 2.1 kB a row
+        either way; noisier values compress with neither), and the server's CPU for the inserts
+        of a 10 000-subject batch, which its submission waits for, 0.42-0.47 s instead of
+        0.52-0.62 s (docs/performance.md). Rows written before keep their compression; a server
+        without lz4 (before PostgreSQL 14, or built without it) keeps pglz."""
+        table = f'"{self.schema}".{series_t.name}' if self.schema else series_t.name
+        try:
+            with self.engine.begin() as c:
+                method = c.execute(text("SELECT attcompression FROM pg_attribute WHERE attrelid = "
+                                        "CAST(:t AS regclass) AND attname = 'values_data'"), {"t": table}).scalar()
+                if method != "l":
+                    c.execute(text(f"ALTER TABLE {table} ALTER COLUMN values_data SET COMPRESSION lz4"))
+        except DBAPIError:
+            pass
 
     def _add_lease_columns(self) -> None:
         """A store created before leases existed gets the lease columns (all nullable)."""
@@ -332,15 +355,51 @@ class SqlStore(JobStore):
 
     # ------------------------------------------------------------------ series / configs
     def create_series(self, payloads: list[dict[str, Any]], owner: str | None = None) -> list[dict[str, Any]]:
-        """Store the series in one transaction (one multi-row insert); each payload's ``values`` go into
-        the binary column."""
-        now = utcnow()
-        rows = [{"id": new_id(), "owner": owner, "subject_id": p.get("subject_id"), "created_at": now,
-                 "payload": {k: v for k, v in p.items() if k != "values"},
-                 "values_data": pack_values(p["values"])} for p in payloads]
+        """Store the series in one transaction; each payload's ``values`` go into the binary column."""
         with self.engine.begin() as c:
-            c.execute(insert(series_t), rows)
-        return [dict(p, id=r["id"], owner=owner, created_at=now) for p, r in zip(payloads, rows)]
+            return self._insert_series(c, payloads, owner, utcnow())
+
+    def _insert_series(self, c: Any, payloads: list[dict[str, Any]], owner: str | None,
+                       now: datetime) -> list[dict[str, Any]]:
+        """The series rows written on the connection ``c`` (in its transaction); their records."""
+        rows = ({"id": new_id(), "owner": owner, "subject_id": p.get("subject_id"), "created_at": now,
+                 "payload": {k: v for k, v in p.items() if k != "values"},
+                 "values_data": pack_values(p["values"])} for p in payloads)
+        ids = self._write_rows(c, series_t, SERIES_WRITTEN, rows)
+        return [dict(p, id=i, owner=owner, created_at=now) for p, i in zip(payloads, ids)]
+
+    def _write_rows(self, c: Any, table: Table, columns: tuple[str, ...], rows: Iterable[dict[str, Any]]) -> list[Any]:
+        """Insert ``rows`` (the ``columns`` of each; the others take their defaults) on ``c``; the
+        first column of each row, in order.
+
+        PostgreSQL gets them as one binary COPY, written while the rows are made, so the server
+        stores the first rows while this process makes the next ones; it costs the client about
+        a third of SQLAlchemy's multi-row INSERT (its per-row parameter processing) and the server
+        less parsing (a 10 000-subject batch: see docs/performance.md). SQLite gets one
+        multi-row INSERT (the database works in this process either way).
+        """
+        if self.is_sqlite:
+            rows = list(rows)
+            if rows:
+                c.execute(insert(table), [{k: r[k] for k in columns} for r in rows])
+            return [r[columns[0]] for r in rows]
+        name = f'"{self.schema}".{table.name}' if self.schema else table.name
+        statement = f"COPY {name} ({', '.join(columns)}) FROM STDIN (FORMAT BINARY)"
+        firsts = []
+        try:
+            with c.connection.driver_connection.cursor() as cursor, cursor.copy(statement) as copy:
+                copy.set_types([_copy_type(table.c[k]) for k in columns])
+                for r in rows:
+                    copy.write_row([r[k] for k in columns])
+                    firsts.append(r[columns[0]])
+        except Exception as e:  # as SQLAlchemy raises a driver error: IntegrityError etc., without the rows
+            import psycopg
+
+            if not isinstance(e, psycopg.Error):
+                raise
+            raise DBAPIError.instance(statement, None, e, psycopg.Error, hide_parameters=True,
+                                      dialect=self.engine.dialect) from None
+        return firsts
 
     @staticmethod
     def _series(r: Any) -> dict[str, Any]:
@@ -356,7 +415,7 @@ class SqlStore(JobStore):
         return None if r is None else self._series(r)
 
     def create_config(self, payload: dict[str, Any], owner: str | None = None) -> dict[str, Any]:
-        row = {"id": new_id(), "owner": owner, "name": payload.get("name"), "created_at": utcnow(), "payload": payload}
+        row = _config_row(payload, owner, utcnow())
         with self.engine.begin() as c:
             c.execute(insert(configs_t), [row])
         return self._config(row)
@@ -383,20 +442,41 @@ class SqlStore(JobStore):
 
     def create_jobs(self, specs: list[tuple[str, str]], batch: bool = False,
                     owner: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
-        now = utcnow()
+        with self.engine.begin() as conn:
+            return self._insert_jobs(conn, specs, batch, owner, utcnow())
+
+    def _insert_jobs(self, conn: Any, specs: list[tuple[str, str]], batch: bool, owner: str | None,
+                     now: datetime) -> tuple[str | None, list[dict[str, Any]]]:
         batch_id = new_id() if batch else None
         rows = [{"id": new_id(), "owner": owner, "batch_id": batch_id, "series_id": s, "config_id": c,
                  "status": "queued", "created_at": now, "started_at": None, "finished_at": None,
                  "attempts": 0, "error": None, "worker_id": None, "lease_expires_at": None, "heartbeat_at": None,
                  "not_before": None, "dispatched_at": now, "failure_reason": None} for s, c in specs]
-        written = ("id", "owner", "batch_id", "series_id", "config_id", "status", "created_at", "attempts",
-                   "dispatched_at")  # the others are NULL: a multi-row insert of fewer parameters
-        with self.engine.begin() as conn:
-            if batch:
-                conn.execute(insert(batches_t), [{"id": batch_id, "owner": owner, "created_at": now,
-                                                   "total": len(rows)}])
-            if rows:
-                conn.execute(insert(jobs_t), [{k: r[k] for k in written} for r in rows])
+        if batch:
+            conn.execute(insert(batches_t), [{"id": batch_id, "owner": owner, "created_at": now, "total": len(rows)}])
+        self._write_rows(conn, jobs_t, JOBS_WRITTEN, rows)
+        return batch_id, rows
+
+    def create_submission(self, series: list[dict[str, Any]], configs: list[dict[str, Any]], jobs: list[NewJob], *,
+                          batch: bool, batch_callback_url: str | None = None,
+                          owner: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
+        """The new series and configs, the jobs, the batch and the webhooks, all in one transaction."""
+        now = utcnow()
+        with self.engine.begin() as c:
+            series_ids = [r["id"] for r in self._insert_series(c, series, owner, now)]
+            config_ids = []
+            for payload in configs:
+                row = _config_row(payload, owner, now)
+                c.execute(insert(configs_t), [row])
+                config_ids.append(row["id"])
+            pairs = [(j.series if isinstance(j.series, str) else series_ids[j.series],
+                      j.config if isinstance(j.config, str) else config_ids[j.config]) for j in jobs]
+            batch_id, rows = self._insert_jobs(c, pairs, batch, owner, now)
+            hooks = [(f"job:{r['id']}", j.callback_url) for j, r in zip(jobs, rows) if j.callback_url]
+            if batch_id is not None and batch_callback_url:
+                hooks.append((f"batch:{batch_id}", batch_callback_url))
+            if hooks:
+                c.execute(insert(webhooks_t), [_webhook_row(target, url, now) for target, url in hooks])
         return batch_id, rows
 
     def get_job(self, job_id: str, owner: str | None = None) -> dict[str, Any] | None:
@@ -579,8 +659,7 @@ class SqlStore(JobStore):
     # ------------------------------------------------------------------ webhooks
     def set_webhook(self, target: str, url: str) -> None:
         with self.engine.begin() as c:
-            c.execute(insert(webhooks_t), [{"target": target, "url": url, "state": "pending", "attempts": [],
-                                            "created_at": utcnow()}])
+            c.execute(insert(webhooks_t), [_webhook_row(target, url, utcnow())])
 
     def claim_webhook(self, target: str) -> str | None:
         with self.engine.begin() as c:
@@ -751,6 +830,24 @@ def _delete_responses_naming(c: Any, ids: set[str], owner: str | None) -> None:
     stale = [(r.owner, r.key) for r in c.execute(q) if wanted.intersection(_ID_IN_BODY.findall(bytes(r.body)))]
     for record_owner, key in stale:
         c.execute(delete(idempotency_t).where(idempotency_t.c.owner == record_owner, idempotency_t.c.key == key))
+
+
+def _config_row(payload: dict[str, Any], owner: str | None, now: datetime) -> dict[str, Any]:
+    return {"id": new_id(), "owner": owner, "name": payload.get("name"), "created_at": now, "payload": payload}
+
+
+def _webhook_row(target: str, url: str, now: datetime) -> dict[str, Any]:
+    """A registered callback: pending, not tried yet."""
+    return {"target": target, "url": url, "state": "pending", "attempts": [], "created_at": now}
+
+
+#: The PostgreSQL type a binary COPY sends each kind of column as (varchar takes text's binary form).
+_COPY_TYPES: tuple[tuple[type, str], ...] = ((String, "text"), (Integer, "int4"), (DateTime, "timestamptz"),
+                                             (LargeBinary, "bytea"), (JSON, "jsonb"))
+
+
+def _copy_type(column: Column) -> str:
+    return next(name for kind, name in _COPY_TYPES if isinstance(column.type, kind))
 
 
 def _owned(query: Any, table: Table, owner: str | None) -> Any:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .base import JobStore
+from .base import JobStore, NewJob
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,12 @@ class TenantStore:
 
     def create_jobs(self, specs: list[tuple[str, str]], batch: bool = False) -> tuple[str | None, list[dict[str, Any]]]:
         return self.store.create_jobs(specs, batch=batch, owner=self.owner)
+
+    def create_submission(self, series: list[dict[str, Any]], configs: list[dict[str, Any]], jobs: list[NewJob], *,
+                          batch: bool, batch_callback_url: str | None = None
+                          ) -> tuple[str | None, list[dict[str, Any]]]:
+        return self.store.create_submission(series, configs, jobs, batch=batch, batch_callback_url=batch_callback_url,
+                                            owner=self.owner)
 
     def get_job(self, job_id: str) -> dict[str, Any] | None:
         return self.store.get_job(job_id, owner=self.owner)
