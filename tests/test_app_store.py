@@ -373,3 +373,89 @@ def test_plain_postgresql_urls_use_psycopg():
         store = SqlStore(url)
         assert store.url.drivername == "postgresql+psycopg"
         store.dispose()
+
+
+def _rows(store, table) -> int:
+    from sqlalchemy import func, select
+
+    with store.engine.connect() as c:
+        return int(c.execute(select(func.count()).select_from(table)).scalar_one())
+
+
+def test_a_submission_stores_its_series_configs_jobs_batch_and_webhooks(app_store):
+    import struct
+
+    from sqlalchemy import select
+
+    from app.store.base import NewJob
+    from app.store.sql import series_t
+
+    old = app_store.create_series([SERIES], owner="lab")[0]
+    config = app_store.create_config({"name": "stored"}, owner="lab")
+    a = dict(SERIES, subject_id="A", values=[36.25, None, float("nan"), 37.0])
+    b = dict(SERIES, subject_id=None, values=[35.5])
+    batch_id, jobs = app_store.create_submission(
+        [a, b], [{"name": "inline"}],
+        [NewJob(0, config["id"], "https://example.org/a"), NewJob(1, 0), NewJob(old["id"], 0)],
+        batch=True, batch_callback_url="https://example.org/batch", owner="lab")
+    new_a, new_b = jobs[0]["series_id"], jobs[1]["series_id"]
+    inline = jobs[1]["config_id"]
+    assert [(j["series_id"], j["config_id"]) for j in jobs] == [(new_a, config["id"]), (new_b, inline),
+                                                                 (old["id"], inline)]
+    assert len({new_a, new_b, old["id"]}) == 3 and inline != config["id"]
+    assert app_store.get_config(inline, owner="lab")["config"] == {"name": "inline"}
+    for job in jobs:
+        stored = app_store.get_job(job["id"], owner="lab")
+        assert stored == job
+        assert stored["status"] == "queued" and stored["attempts"] == 0 and stored["batch_id"] == batch_id
+        assert stored["dispatched_at"] == stored["created_at"] and stored["owner"] == "lab"
+        assert all(stored[k] is None for k in ("started_at", "finished_at", "error", "worker_id",
+                                               "lease_expires_at", "heartbeat_at", "not_before", "failure_reason"))
+    assert app_store.get_batch(batch_id, owner="lab")["total"] == 3
+    assert app_store.get_series(new_a, owner="lab")["values"] == [36.25, None, None, 37.0]
+    assert app_store.get_series(new_b, owner="lab")["subject_id"] is None
+    with app_store.engine.connect() as c:  # the stored columns, read back without the store's readers
+        subject, payload, data = c.execute(select(series_t.c.subject_id, series_t.c.payload, series_t.c.values_data)
+                                           .where(series_t.c.id == new_a)).one()
+    assert subject == "A" and payload == {k: v for k, v in a.items() if k != "values"}
+    assert bytes(data)[:8] + bytes(data)[24:] == struct.pack("<2d", 36.25, 37.0)
+    assert app_store.get_webhook(f"job:{jobs[0]['id']}") == {"url": "https://example.org/a", "state": "pending",
+                                                             "attempts": []}
+    assert app_store.get_webhook(f"job:{jobs[1]['id']}") is None
+    assert app_store.get_webhook(f"batch:{batch_id}")["url"] == "https://example.org/batch"
+
+
+@pytest.mark.parametrize("where", ["series", "jobs"])
+def test_a_submission_that_fails_midway_stores_nothing(app_store, where):
+    from sqlalchemy.exc import IntegrityError, StatementError
+
+    from app.store.base import NewJob
+    from app.store.sql import batches_t, configs_t, jobs_t, series_t, webhooks_t
+
+    config = app_store.create_config({})
+    tables = (series_t, configs_t, batches_t, jobs_t, webhooks_t)
+    before = [_rows(app_store, t) for t in tables]
+    series = [dict(SERIES, subject_id=f"S{i}") for i in range(50)]
+    jobs = [NewJob(i, config["id"], "https://example.org/cb") for i in range(50)]
+    if where == "series":  # the 31st series cannot be written, after the first 30
+        series[30] = dict(SERIES, gaps={object()})
+        error: tuple = (TypeError, StatementError)
+    else:  # the last job names a config that does not exist, after every series was written
+        jobs[-1] = NewJob(49, "f" * 32)
+        error = (IntegrityError,)
+    with pytest.raises(error):
+        app_store.create_submission(series, [{"name": "inline"}], jobs, batch=True,
+                                    batch_callback_url="https://example.org/batch")
+    assert [_rows(app_store, t) for t in tables] == before
+
+
+def test_postgresql_compresses_series_values_with_lz4(app_store):
+    from sqlalchemy import text
+
+    if app_store.is_sqlite:
+        pytest.skip("a PostgreSQL column setting")
+    with app_store.engine.connect() as c:
+        method = c.execute(text("SELECT attcompression FROM pg_attribute WHERE attrelid = "
+                                "CAST(:t AS regclass) AND attname = 'values_data'"),
+                           {"t": f'"{app_store.schema}".series'}).scalar_one()
+    assert method == "l"
