@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import queue
 import threading
 import time
 from collections import deque
@@ -77,6 +78,9 @@ def make_celery(settings: Any) -> Any:
 class CeleryExecutor(Executor):
     """Publishes chunks of job ids; a sweeper thread keeps the store and the broker in step."""
 
+    #: How long shutdown waits for each thread (the publisher sending what is queued).
+    shutdown_wait_seconds = 10.0
+
     def __init__(self, store: JobStore, settings: Any, policy: LeasePolicy | None = None):
         self.store = store
         self.celery = make_celery(settings)
@@ -84,20 +88,33 @@ class CeleryExecutor(Executor):
         self.policy = policy or LeasePolicy.from_settings(settings)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._outbox: queue.SimpleQueue[list[str] | None] = queue.SimpleQueue()  # chunks to publish
+        self._publisher: threading.Thread | None = None
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._sweep_loop, name="aqf-sweeper", daemon=True)
+        self._publisher = threading.Thread(target=self._publish_loop, name="aqf-publisher", daemon=True)
         self._thread.start()
+        self._publisher.start()
         log.info("celery executor started (chunks of %d jobs)", self.chunk_size)
 
     def shutdown(self) -> None:
+        """Stop the sweeper and the publisher; the chunks the publisher has not taken up by then are
+        marked undispatched, for the sweeper of any replica to publish (a chunk it is sending
+        when the process ends is found by the rule for lost messages)."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(10)
+        self._outbox.put(None)
+        for thread in (self._thread, self._publisher):
+            if thread is not None:
+                thread.join(self.shutdown_wait_seconds)
+        unsent = []
+        while not self._outbox.empty():
+            unsent += self._outbox.get_nowait() or []
+        self._undispatch(unsent)
         self.celery.close()
 
     def healthy(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return all(t is not None and t.is_alive() for t in (self._thread, self._publisher))
 
     def ensure_available(self) -> None:
         """One round trip to the broker; :class:`ExecutorUnavailable` when it does not answer."""
@@ -117,29 +134,60 @@ class CeleryExecutor(Executor):
         self.submit_many([job_id])
 
     def submit_many(self, job_ids: list[str]) -> None:
-        """Publish the jobs in chunks; what could not be published is left to the sweeper."""
-        self._publish(job_ids, self.chunk_size)
+        """Hand the jobs, in chunks, to the publisher thread; what cannot be published is left to the sweeper.
+
+        The jobs are committed as queued before this is called (the store is the source of
+        truth), so the answer to their submission need not wait for the broker: one message
+        costs about 1 ms of this process's CPU and a round trip to the broker, 400 messages for
+        a 10 000-job batch in chunks of 25. The publisher sends the chunks in order while the
+        answer goes out. A chunk the broker refuses is marked undispatched for the sweeper, as
+        is what is still waiting at shutdown; after a crash, the sweeper's rule for lost
+        messages publishes the jobs again. Before :meth:`start` (no publisher) they are
+        published at once.
+        """
+        chunks = [job_ids[i:i + self.chunk_size] for i in range(0, len(job_ids), self.chunk_size)]
+        if self._publisher is None:
+            self._send(chunks)
+            return
+        for chunk in chunks:
+            self._outbox.put(chunk)
 
     def cancel(self, job_id: str) -> None:
         """Nothing to send: a queued job is skipped by the claim, a running one by its heartbeat."""
 
-    def _publish(self, job_ids: list[str], chunk: int) -> int:
+    def _publish_loop(self) -> None:
+        """Publish the chunks of the outbox in order, those waiting together on one producer, until shutdown."""
+        item = self._outbox.get()
+        while item is not None:
+            chunks = [item]
+            while not self._outbox.empty() and (item := self._outbox.get_nowait()) is not None:
+                chunks.append(item)
+            self._send(chunks)
+            if item is not None:
+                item = self._outbox.get()
+
+    def _publish(self, job_ids: list[str], chunk: int) -> None:
+        self._send([job_ids[i:i + chunk] for i in range(0, len(job_ids), chunk)])
+
+    def _send(self, chunks: list[list[str]]) -> None:
+        """Publish one message per chunk; the jobs of the chunks not published are marked undispatched."""
         sent = 0
         try:
             with self.celery.producer_or_acquire() as producer:
-                for i in range(0, len(job_ids), chunk):
-                    self.celery.send_task(TASK_NAME, args=[job_ids[i:i + chunk]], queue=QUEUE, producer=producer,
-                                          retry=False)
-                    sent = i + chunk
+                for chunk in chunks:
+                    self.celery.send_task(TASK_NAME, args=[chunk], queue=QUEUE, producer=producer, retry=False)
+                    sent += 1
         except Exception as e:  # noqa: BLE001
-            rest = job_ids[sent:]
+            rest = [job_id for chunk in chunks[sent:] for job_id in chunk]
             log.warning("could not publish %d job(s) (%s); the sweeper publishes them when the broker is back",
                         len(rest), type(e).__name__)
-            try:
-                self.store.set_dispatched(rest, False)
-            except Exception:  # the stale-job rule of the sweeper still finds them
-                pass
-        return min(sent, len(job_ids))
+            self._undispatch(rest)
+
+    def _undispatch(self, job_ids: list[str]) -> None:
+        try:
+            self.store.set_dispatched(job_ids, False)
+        except Exception:  # noqa: BLE001 - the stale-job rule of the sweeper still finds them
+            pass
 
     def _sweep_loop(self) -> None:
         while not self._stop.wait(self.policy.heartbeat_seconds):
