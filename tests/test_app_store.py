@@ -459,3 +459,39 @@ def test_postgresql_compresses_series_values_with_lz4(app_store):
                                 "CAST(:t AS regclass) AND attname = 'values_data'"),
                            {"t": f'"{app_store.schema}".series'}).scalar_one()
     assert method == "l"
+
+
+def test_rows_written_by_copy_or_executemany_are_those_of_sqlalchemys_insert(app_store):
+    """The same series and job written by SQLAlchemy's INSERT and by the submission's writer
+    (binary COPY on PostgreSQL, the driver's executemany on SQLite) read back as the same
+    text in every column but the id."""
+    from datetime import datetime, timezone
+
+    from sqlalchemy import insert
+
+    from app.store.sql import JOBS_WRITTEN, SERIES_WRITTEN, jobs_t, pack_values, series_t
+
+    config = app_store.create_config({})
+    at = datetime(2024, 3, 1, 12, 30, 15, 123456, tzinfo=timezone.utc)
+    series = {"owner": "lab", "subject_id": "S\u00e9", "created_at": at, "payload": {"unit": "Cel", "gaps": [1, 2]},
+              "values_data": pack_values([36.5, None, 1e-300])}
+    job = {"owner": None, "batch_id": None, "config_id": config["id"], "status": "queued", "created_at": at,
+           "attempts": 0, "dispatched_at": at}
+    ids = {"by_insert": ("a" * 32, "b" * 32), "by_writer": ("c" * 32, "d" * 32)}
+    with app_store.engine.begin() as c:
+        sid, jid = ids["by_insert"]
+        c.execute(insert(series_t), [dict(series, id=sid)])
+        c.execute(insert(jobs_t), [dict(job, id=jid, series_id=sid)])
+        sid, jid = ids["by_writer"]
+        app_store._write_rows(c, series_t, SERIES_WRITTEN, [dict(series, id=sid)])
+        app_store._write_rows(c, jobs_t, JOBS_WRITTEN, [dict(job, id=jid, series_id=sid)])
+
+    def as_text(table, record_id):
+        cast = "" if app_store.is_sqlite else "::text"
+        cols = ", ".join(f"{col.name}{cast}" for col in table.columns if col.name != "id")
+        with app_store.engine.connect() as c:
+            return c.exec_driver_sql(f"SELECT {cols} FROM {app_store._table_name(table)} WHERE id = '{record_id}'").one()
+
+    (s1, j1), (s2, j2) = ids["by_insert"], ids["by_writer"]
+    assert as_text(series_t, s1) == as_text(series_t, s2)
+    assert as_text(jobs_t, j1)[:2] + as_text(jobs_t, j1)[3:] == as_text(jobs_t, j2)[:2] + as_text(jobs_t, j2)[3:]

@@ -307,7 +307,7 @@ class SqlStore(JobStore):
         of a 10 000-subject batch, which its submission waits for, 0.42-0.47 s instead of
         0.52-0.62 s (docs/performance.md). Rows written before keep their compression; a server
         without lz4 (before PostgreSQL 14, or built without it) keeps pglz."""
-        table = f'"{self.schema}".{series_t.name}' if self.schema else series_t.name
+        table = self._table_name(series_t)
         try:
             with self.engine.begin() as c:
                 method = c.execute(text("SELECT attcompression FROM pg_attribute WHERE attrelid = "
@@ -331,7 +331,7 @@ class SqlStore(JobStore):
             for name in missing:
                 col = table_t.c[name]
                 ddl = col.type.compile(dialect=self.engine.dialect)
-                table = f'"{self.schema}".{table_t.name}' if self.schema else table_t.name
+                table = self._table_name(table_t)
                 c.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
 
     def drop(self) -> None:
@@ -376,15 +376,11 @@ class SqlStore(JobStore):
         stores the first rows while this process makes the next ones; it costs the client about
         a third of SQLAlchemy's multi-row INSERT (its per-row parameter processing) and the server
         less parsing (a 10 000-subject batch: see docs/performance.md). SQLite gets one
-        multi-row INSERT (the database works in this process either way).
+        prepared INSERT run over every row (:meth:`_execute_many`).
         """
         if self.is_sqlite:
-            rows = list(rows)
-            if rows:
-                c.execute(insert(table), [{k: r[k] for k in columns} for r in rows])
-            return [r[columns[0]] for r in rows]
-        name = f'"{self.schema}".{table.name}' if self.schema else table.name
-        statement = f"COPY {name} ({', '.join(columns)}) FROM STDIN (FORMAT BINARY)"
+            return self._execute_many(c, table, columns, rows)
+        statement = f"COPY {self._table_name(table)} ({', '.join(columns)}) FROM STDIN (FORMAT BINARY)"
         firsts = []
         try:
             with c.connection.driver_connection.cursor() as cursor, cursor.copy(statement) as copy:
@@ -439,6 +435,25 @@ class SqlStore(JobStore):
                   "dispatched_at"):
             r[k] = _aware(r.get(k))
         return r
+
+    def _table_name(self, table: Table) -> str:
+        """The table's name in SQL written by hand (the schema's, if any)."""
+        return f'"{self.schema}".{table.name}' if self.schema else table.name
+
+    def _execute_many(self, c: Any, table: Table, columns: tuple[str, ...], rows: Iterable[dict[str, Any]]) -> list[Any]:
+        """SQLite: one prepared INSERT run over every row by the driver (``executemany``), each value
+        converted by its column type's own bind processor, so that the stored values are those
+        SQLAlchemy's INSERT stores; without its per-row statement work."""
+        dialect = self.engine.dialect
+        convert = [(k, table.c[k].type.dialect_impl(dialect).bind_processor(dialect)) for k in columns]
+        firsts, params = [], []
+        for r in rows:
+            firsts.append(r[columns[0]])
+            params.append(tuple(r[k] if f is None else f(r[k]) for k, f in convert))
+        if params:
+            c.exec_driver_sql(f"INSERT INTO {self._table_name(table)} ({', '.join(columns)}) "
+                              f"VALUES ({', '.join('?' * len(columns))})", params)
+        return firsts
 
     def create_jobs(self, specs: list[tuple[str, str]], batch: bool = False,
                     owner: str | None = None) -> tuple[str | None, list[dict[str, Any]]]:
