@@ -490,7 +490,8 @@ def test_rows_written_by_copy_or_executemany_are_those_of_sqlalchemys_insert(app
         cast = "" if app_store.is_sqlite else "::text"
         cols = ", ".join(f"{col.name}{cast}" for col in table.columns if col.name != "id")
         with app_store.engine.connect() as c:
-            return c.exec_driver_sql(f"SELECT {cols} FROM {app_store._table_name(table)} WHERE id = '{record_id}'").one()
+            return c.exec_driver_sql(f"SELECT {cols} FROM {app_store._table_name(table)} "
+                                     f"WHERE id = '{record_id}'").one()
 
     (s1, j1), (s2, j2) = ids["by_insert"], ids["by_writer"]
     assert as_text(series_t, s1) == as_text(series_t, s2)

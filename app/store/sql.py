@@ -440,7 +440,8 @@ class SqlStore(JobStore):
         """The table's name in SQL written by hand (the schema's, if any)."""
         return f'"{self.schema}".{table.name}' if self.schema else table.name
 
-    def _execute_many(self, c: Any, table: Table, columns: tuple[str, ...], rows: Iterable[dict[str, Any]]) -> list[Any]:
+    def _execute_many(self, c: Any, table: Table, columns: tuple[str, ...],
+                      rows: Iterable[dict[str, Any]]) -> list[Any]:
         """SQLite: one prepared INSERT run over every row by the driver (``executemany``), each value
         converted by its column type's own bind processor, so that the stored values are those
         SQLAlchemy's INSERT stores; without its per-row statement work."""
