@@ -449,11 +449,11 @@ def test_a_submission_that_fails_midway_stores_nothing(app_store, where):
     assert [_rows(app_store, t) for t in tables] == before
 
 
+@pytest.mark.parametrize("app_store", [pytest.param("postgresql", marks=pytest.mark.postgres)], indirect=True)
 def test_postgresql_compresses_series_values_with_lz4(app_store):
+    """A PostgreSQL column setting (SQLite has no per-column compression)."""
     from sqlalchemy import text
 
-    if app_store.is_sqlite:
-        pytest.skip("a PostgreSQL column setting")
     with app_store.engine.connect() as c:
         method = c.execute(text("SELECT attcompression FROM pg_attribute WHERE attrelid = "
                                 "CAST(:t AS regclass) AND attname = 'values_data'"),
