@@ -30,12 +30,16 @@ the passes left after the search; ``max_evaluations``: the fit's whole budget).
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize
 
-__all__ = ["DECREMENT_TOL", "LocalOutcome", "LOCAL_OPTIMIZERS", "gradient_descent", "damped_newton"]
+__all__ = [
+    "DECREMENT_TOL", "LocalOutcome", "LOCAL_OPTIMIZERS", "gradient_descent", "damped_newton", "newton_decrement",
+    "positive_definite",
+]  # fmt: skip
 
 
 class LocalOutcome(NamedTuple):
@@ -129,11 +133,34 @@ class _StructuredSecant:
 
     def model(self, gauss_newton: np.ndarray) -> np.ndarray:
         A = gauss_newton + self.S
+        return A if positive_definite(A) else gauss_newton
+
+
+def positive_definite(A: np.ndarray) -> bool:
+    """Whether the Cholesky factorisation of the symmetric A (its lower triangle) succeeds.
+
+    Up to 3 x 3 the recurrence of LAPACK's dpotrf in floats (each pivot
+    a_jj - sum l_jk^2 must be > 0), else ``np.linalg.cholesky``; a pivot at rounding
+    level may be judged differently by the two, a question only for a matrix singular to
+    working precision.
+    """
+    n = A.shape[0]
+    if n > 3:
         try:
             np.linalg.cholesky(A)
         except np.linalg.LinAlgError:
-            return gauss_newton
-        return A
+            return False
+        return True
+    a = A.tolist()
+    L = [[0.0] * n for _ in range(n)]
+    for j in range(n):
+        pivot = a[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
+        if not pivot > 0:  # NaN fails too
+            return False
+        L[j][j] = math.sqrt(pivot)
+        for i in range(j + 1, n):
+            L[i][j] = (a[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    return True
 
 
 def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: bool = False) -> LocalOutcome:
@@ -148,55 +175,47 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
     direction). Converged when the Newton decrement g I^-1 g / 2 of the free variables
     falls below tol * (1 + |J|), or when the last accepted step changed J by less than
     that and the decrement is below DECREMENT_TOL * (1 + |J|).
+
+    The bookkeeping of the 2-3 components (the active set, the box, the trust radius) is
+    done in Python floats, the same IEEE operations as numpy's elementwise ones; the
+    solve, the norms and the model's prediction stay numpy's (BLAS: their bits depend on
+    its kernels).
     """
     u = np.clip(np.asarray(u0, dtype=float), lo, hi)
     J, g = obj.value_and_grad_u(u)
     Iu = obj.curvature_u(u)
     sec = _StructuredSecant(obj, u) if secant else None
+    box = _Box(lo, hi)
     radius, mu = 3.0, 0.0
     it = 0
     while obj.n_evaluations < max_evaluations:
         it += 1
-        free = ~(((u <= lo + 1e-12) & (g > 0)) | ((u >= hi - 1e-12) & (g < 0)))
-        if not free.any():
+        ul = u.tolist()
+        free = box.free(ul, g.tolist())
+        if not any(free):
             return LocalOutcome(u, it, True, "every parameter on a bound with the gradient pointing out")
-        A0 = Iu if free.all() else Iu[np.ix_(free, free)]
-        try:
-            newton = np.linalg.lstsq(A0, g[free], rcond=1e-13)[0]
-            decrement = 0.5 * float(g[free] @ newton)
-        except np.linalg.LinAlgError:
-            decrement = np.inf
+        A0 = Iu if all(free) else Iu[np.ix_(free, free)]
+        decrement = newton_decrement(A0, g[free], rcond=1e-13)
         if decrement <= tol * (1.0 + abs(J)):
             return LocalOutcome(u, it, True, "Newton decrement below tolerance")
         accepted = False
         for _ in range(40):
-            step = np.zeros_like(u)
             A = A0 if mu == 0.0 else A0 + mu * np.diag(np.diag(A0) + 1e-300)
-            try:
-                step[free] = -np.linalg.solve(A, g[free])
-            except np.linalg.LinAlgError:
-                step[free] = -g[free]
-            if not np.all(np.isfinite(step)):
-                step = np.zeros_like(u)
-                step[free] = -g[free]
-            blocked = ((u <= lo + 1e-12) & (step < 0)) | ((u >= hi - 1e-12) & (step > 0))
-            if blocked.any() and (free & ~blocked).any():  # the step would leave the box at once: hold those
-                free = free & ~blocked
+            step = _damped_step(A, g, free)
+            blocked = box.blocked(ul, step)
+            if any(blocked) and any(f and not b for f, b in zip(free, blocked)):  # the step would leave the box at once: hold those
+                free = [f and not b for f, b in zip(free, blocked)]
                 A0 = Iu[np.ix_(free, free)]
                 continue
-            nrm = np.linalg.norm(step)
+            nrm = _norm(step)
             if nrm > radius:
-                step *= radius / nrm
-            # shorten along the direction to stay inside the box
-            with np.errstate(divide="ignore", invalid="ignore"):
-                room = np.where(step > 0, (hi - u) / step, np.where(step < 0, (lo - u) / step, np.inf))
-            alpha = float(min(1.0, np.min(room)))
-            if alpha < 1.0:
-                step *= max(alpha, 0.0)
-            u_new = np.clip(u + step, lo, hi)
-            step = u_new - u
-            pred = -(g @ step + 0.5 * step @ Iu @ step)
-            if np.linalg.norm(step) < 1e-12:
+                step = _scaled(step, radius / nrm)
+            step = box.shortened(ul, step)  # along the direction, to stay inside the box
+            u_new, step = box.stepped(ul, step)
+            step_arr = np.array(step)
+            pred = -(g @ step_arr + 0.5 * step_arr @ Iu @ step_arr)
+            nrm = _norm(step_arr)
+            if nrm < 1e-12:
                 break
             if pred > 0:
                 try:
@@ -207,7 +226,7 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
                 if rho > 1e-4:
                     accepted = True
                     break
-            radius = 0.25 * max(np.linalg.norm(step), 1e-12)
+            radius = 0.25 * max(nrm, 1e-12)
             mu = max(4.0 * mu, 1e-3)
             if obj.n_evaluations >= max_evaluations:
                 return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
@@ -221,16 +240,131 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
         J, g = obj.value_and_grad_u(u)
         Iu = obj.curvature_u(u)
         if sec is not None:
-            sec.update(obj, u, step, g - g_old)
+            sec.update(obj, u, step_arr, g - g_old)
             Iu = sec.model(Iu)
         if rho > 0.75:
-            radius = max(radius, 2.0 * np.linalg.norm(step))
+            radius = max(radius, 2.0 * nrm)
             mu *= 0.3
             if mu < 1e-8:
                 mu = 0.0
         if abs(J_old - J) <= tol * (1.0 + abs(J)) and pred <= 10 * tol * (1.0 + abs(J)):
             return LocalOutcome(u, it, True, "predicted and actual decrease below tolerance")
     return LocalOutcome(u, it, False, f"stopped after {max_evaluations} evaluations")
+
+
+def _damped_step(A: np.ndarray, g: np.ndarray, free: list[bool]) -> list[float]:
+    """-A^-1 g over the free variables (0 elsewhere), or -g there when A is singular or
+    the solve is not finite (as a list of floats)."""
+    try:
+        x = (-np.linalg.solve(A, g[free])).tolist()
+    except np.linalg.LinAlgError:
+        x = None
+    if x is None or not all(math.isfinite(v) for v in x):
+        x = (-g[free]).tolist()
+    it = iter(x)
+    return [next(it) if f else 0.0 for f in free]
+
+
+def _norm(step) -> float:
+    """np.linalg.norm of a vector, the same dot product and square root without its dispatch."""
+    step = np.asarray(step, dtype=float)
+    return math.sqrt(float(step.dot(step)))
+
+
+def _scaled(step: list[float], factor: float) -> list[float]:
+    return [s * factor for s in step]
+
+
+class _Box:
+    """The bounds lo <= u <= hi of :func:`damped_newton` for lists of floats.
+
+    Each method is the elementwise numpy expression it replaces, operation for operation
+    (``np.clip`` is ``min(max(x, lo), hi)`` with NaN passed through).
+    """
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo, self.hi = lo.tolist(), hi.tolist()
+        self.near_lo = (lo + 1e-12).tolist()
+        self.near_hi = (hi - 1e-12).tolist()
+
+    def free(self, u: list[float], g: list[float]) -> list[bool]:
+        """Not at a bound with the gradient pointing out of the box."""
+        return [not ((x <= a and d > 0) or (x >= b and d < 0)) for x, d, a, b in zip(u, g, self.near_lo, self.near_hi)]
+
+    def blocked(self, u: list[float], step: list[float]) -> list[bool]:
+        """At a bound with the step pointing out of the box."""
+        return [(x <= a and s < 0) or (x >= b and s > 0) for x, s, a, b in zip(u, step, self.near_lo, self.near_hi)]
+
+    def shortened(self, u: list[float], step: list[float]) -> list[float]:
+        """``step`` times the largest alpha <= 1 that keeps u + alpha step inside the box (0 at least)."""
+        room = [(b - x) / s if s > 0 else ((a - x) / s if s < 0 else math.inf) for x, s, a, b in zip(u, step, self.lo, self.hi)]
+        least = room[0]
+        for r in room[1:]:  # np.min: the first NaN, else the smallest
+            if least != least:
+                break
+            if r != r or r < least:
+                least = r
+        alpha = 1.0 if not least < 1.0 else least
+        if alpha < 1.0:
+            return _scaled(step, max(alpha, 0.0))
+        return step
+
+    def stepped(self, u: list[float], step: list[float]) -> tuple[np.ndarray, list[float]]:
+        """u + step clipped to the box (an array) and the step actually taken."""
+        new = [_clip(x + s, a, b) for x, s, a, b in zip(u, step, self.lo, self.hi)]
+        return np.array(new), [y - x for y, x in zip(new, u)]
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float: max(x, lo) then min(., hi), a NaN passed through."""
+    x = x if (x != x or x > lo) else lo
+    return x if (x != x or x < hi) else hi
+
+
+#: The closed form of the Newton decrement is used while det(A) is at least this fraction of
+#: the product of A's diagonal (the determinant of A's correlation matrix: cond <~ 1e5, where
+#: the cofactor sums lose at most ~1e-11 relative); below it the SVD of np.linalg.lstsq.
+_CLOSED_FORM_MIN_DET_RATIO = 1e-4
+
+
+def newton_decrement(A: np.ndarray, g: np.ndarray, rcond: float) -> float:
+    """g^T A^+ g / 2 for a symmetric positive semi-definite A; inf when the SVD fails.
+
+    For up to 3 well-conditioned variables by the cofactors (Cramer's rule) in floats,
+    else ``np.linalg.lstsq`` with ``rcond``. The decrement is only compared with
+    tolerances (never part of a step), and the two agree to ~1e-11 relative where the
+    closed form is used.
+    """
+    a, gl = A.tolist(), g.tolist()
+    p = len(gl)
+    if p == 1 and a[0][0] > 0:
+        return 0.5 * gl[0] * (gl[0] / a[0][0])
+    if p == 2:
+        (a00, a01), (a10, a11) = a
+        det = a00 * a11 - a01 * a10
+        if a00 > 0 and a11 > 0 and det > _CLOSED_FORM_MIN_DET_RATIO * a00 * a11:
+            g0, g1 = gl
+            return 0.5 * (g0 * (a11 * g0 - a01 * g1) + g1 * (a00 * g1 - a10 * g0)) / det
+    if p == 3:
+        adjugate, det = _adjugate3(a)
+        if all(a[i][i] > 0 for i in range(3)) and det > _CLOSED_FORM_MIN_DET_RATIO * a[0][0] * a[1][1] * a[2][2]:
+            return 0.5 * sum(gl[i] * sum(adjugate[i][j] * gl[j] for j in range(3)) for i in range(3)) / det
+    try:
+        return 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=rcond)[0])
+    except np.linalg.LinAlgError:
+        return np.inf
+
+
+def _adjugate3(a: list[list[float]]) -> tuple[list[list[float]], float]:
+    """The adjugate and the determinant of a 3 x 3 matrix (lists of floats)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+    adj = [
+        [c00, a02 * a21 - a01 * a22, a01 * a12 - a02 * a11],
+        [c01, a00 * a22 - a02 * a20, a02 * a10 - a00 * a12],
+        [c02, a01 * a20 - a00 * a21, a00 * a11 - a01 * a10],
+    ]
+    return adj, a00 * c00 + a01 * c01 + a02 * c02
 
 
 def _gauss_newton(obj, u0, lo, hi, *, budget: int, max_evaluations: int, tol: float) -> LocalOutcome:
