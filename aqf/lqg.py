@@ -10,6 +10,7 @@ protocol (``tests/reference/ar1_level.py`` is a second, small one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple, Protocol, Sequence, runtime_checkable
 
@@ -219,7 +220,14 @@ class ParametrisedModel(Protocol):
 
 
 def check_theta(theta: Sequence[float] | np.ndarray, p: int, field: str = "theta") -> np.ndarray:
-    """theta as a finite float array of shape (p,), or an InputError naming ``field``."""
+    """theta as a finite float array of shape (p,), or an InputError naming ``field``.
+
+    A float64 vector of that shape is returned as it is once its values are seen finite
+    (the first check of the general path, in floats).
+    """
+    if type(theta) is np.ndarray and theta.dtype == np.float64 and theta.shape == (p,):
+        if all(math.isfinite(v) for v in theta.tolist()):
+            return theta
     try:
         arr = np.asarray(theta, dtype=float)
     except (TypeError, ValueError) as exc:

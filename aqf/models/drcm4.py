@@ -212,6 +212,10 @@ class Drcm4:
         return np.array(b)
 
     def check_domain(self, theta: np.ndarray, field: str = "theta") -> None:
+        if type(theta) is np.ndarray and theta.dtype == np.float64 and theta.shape == (len(self.param_names),):
+            values = theta.tolist()  # the checks below in floats; any failure takes the general path
+            if all(math.isfinite(v) and v > 0 for v in values):
+                return
         theta = check_theta(theta, len(self.param_names), field)
         if self.estimates_noise and not theta[2] > 0:
             raise ParameterDomainError(f"{field}: R must be > 0, got {theta[2]!r}", field=field)
@@ -264,12 +268,12 @@ class Drcm4:
             raise InputError(f"purpose must be one of {PURPOSES}, got {purpose!r}", field="purpose")
         z = np.asarray(z, dtype=float).reshape(-1)
         if self.estimates_noise and self.R_floor is None:
-            return replace(self, R_floor=noise_floor(z)).prior_for(purpose, z)
+            return self._unchecked(R_floor=noise_floor(z)).prior_for(purpose, z)  # positive and finite
         if self.prior == "explicit":
             return self
         if self.prior == "auto" and purpose == "likelihood":
             x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R, inflation=LIKELIHOOD_INFLATION)
-            return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
+            return self._explicit(x0bar, Pi0)
         if self.prior == "paper":
             x0bar = self.true_initial_state()
             Pi0 = np.diag([0.5, 0.5, 1.0, 1.0])  # Pi0[2, 2] follows sigma^2
@@ -281,8 +285,30 @@ class Drcm4:
         else:
             x0bar, Pi0 = auto_prior(z, tau=self.tau, period=self.period, R=self._prior_R)
         if self.prior == "auto" and purpose == "estimate":  # the cosinor mean, the diffuse covariance
-            return replace(self, prior="explicit", x0bar=x0bar, Pi0=_DIFFUSE_PI0.copy(), stationary_deviation=True)
-        return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0)
+            return self._explicit(x0bar, _DIFFUSE_PI0.copy(), stationary_deviation=True)
+        return self._explicit(x0bar, Pi0)
+
+    def _explicit(self, x0bar: np.ndarray, Pi0: np.ndarray, **changes) -> "Drcm4":
+        """``replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0, **changes)`` for the
+        diagonal priors that :meth:`prior_for` builds, without checking again what this
+        model's own checks passed: x0bar finite and the diagonal of Pi0 positive (a
+        diagonal matrix is positive definite exactly then) are all there is to check. A
+        prior that fails goes through ``replace``, whose checks raise the error naming it.
+        """
+        if not (all(math.isfinite(v) for v in x0bar.tolist()) and all(v > 0 for v in np.diag(Pi0).tolist())):
+            return replace(self, prior="explicit", x0bar=x0bar, Pi0=Pi0, **changes)
+        x0bar, Pi0 = np.asarray(x0bar, dtype=float), np.asarray(Pi0, dtype=float)
+        x0bar.setflags(write=False)
+        Pi0.setflags(write=False)
+        return self._unchecked(prior="explicit", x0bar=x0bar, Pi0=Pi0, **changes)
+
+    def _unchecked(self, **changes) -> "Drcm4":
+        """This model with ``changes`` to fields that the caller has checked, built
+        without ``__post_init__`` (what it derives from the other fields, such as the
+        system's templates, carries over)."""
+        changed = object.__new__(Drcm4)
+        changed.__dict__.update(self.__dict__, **changes)
+        return changed
 
     # -- the system of eq. 3-5 ----------------------------------------------------------
     def system(self, theta: np.ndarray) -> LqgSystem:
@@ -298,7 +324,6 @@ class Drcm4:
                 f'prior "{self.prior}" depends on the data: call prior_for(purpose, z) first', field="prior"
             )
         estimates_noise = isinstance(self.R, str)
-        p = 3 if estimates_noise else 2
         lam, sig = float(theta[0]), float(theta[1])
         R = float(theta[2]) if estimates_noise else float(self.R)
         if not (lam > 0 and sig > 0 and R > 0):
@@ -306,50 +331,47 @@ class Drcm4:
         tau = self.tau
         d = math.exp(-lam * tau)
         root = math.sqrt(-math.expm1(-2.0 * lam * tau))  # sqrt(1 - d^2), accurate for small lambda
-        Phi = self._rotation()
+        t = self._templates()
+        Phi = t.Phi.copy()
         Phi[2, 2] = d
-        Gamma = np.zeros((4, 1))
+        Gamma = t.Gamma.copy()
         Gamma[2, 0] = sig * root
-        dPhi = np.zeros((p, 4, 4))
+        dPhi = t.dPhi.copy()
         dPhi[0, 2, 2] = -tau * d
-        dGamma = np.zeros((p, 4, 1))
+        dGamma = t.dGamma.copy()
         dGamma[0, 2, 0] = sig * tau * d * d / root
         dGamma[1, 2, 0] = root
         Pi0 = self.Pi0.copy()
-        dPi0 = np.zeros((p, 4, 4))
+        dPi0 = t.dPi0.copy()
         if self.stationary_deviation:
             Pi0[2, 2] = sig * sig
             dPi0[1, 2, 2] = 2.0 * sig
-        dR = np.zeros((p, 1, 1))
-        if estimates_noise:
-            dR[2, 0, 0] = 1.0
+        Rm = t.R.copy()
+        Rm[0, 0] = R
         return LqgSystem(
-            Phi=Phi,
-            Gamma=Gamma,
-            H=np.ones((1, 4)),
-            Q=np.array([[float(self.Q)]]),
-            R=np.array([[R]]),
-            x0bar=self.x0bar.copy(),
-            Pi0=Pi0,
-            dPhi=dPhi,
-            dGamma=dGamma,
-            dH=np.zeros((p, 1, 4)),
-            dQ=np.zeros((p, 1, 1)),
-            dR=dR,
-            dx0bar=np.zeros((p, 4)),
-            dPi0=dPi0,
-        )
+            Phi, Gamma, t.H.copy(), t.Q.copy(), Rm, self.x0bar.copy(), Pi0, dPhi, dGamma, t.dH.copy(), t.dQ.copy(),
+            t.dR.copy(), t.dx0bar.copy(), dPi0,
+        )  # fmt: skip
 
-    def _rotation(self) -> np.ndarray:
-        """Phi with the rotation by omega tau and 1 on the rest of the diagonal (d goes in [2, 2]),
-        built once per model (``system`` copies it)."""
-        template = self.__dict__.get("_rotation_template")
-        if template is None:
+    def _templates(self) -> LqgSystem:
+        """The arrays of :meth:`system` that do not depend on theta (the rotation of Phi, H, Q,
+        dR, the zeros), built once per model; ``system`` fills copies of them (a copy costs
+        a tenth of building the array)."""
+        t = self.__dict__.get("_system_templates")
+        if t is None:
+            p = len(self.param_names)
             c, s = math.cos(self.omega * self.tau), math.sin(self.omega * self.tau)
-            template = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
-            template.setflags(write=False)
-            object.__setattr__(self, "_rotation_template", template)
-        return template.copy()
+            dR = np.zeros((p, 1, 1))
+            if self.estimates_noise:
+                dR[2, 0, 0] = 1.0
+            t = LqgSystem(
+                Phi=np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]), Gamma=np.zeros((4, 1)),
+                H=np.ones((1, 4)), Q=np.array([[float(self.Q)]]), R=np.zeros((1, 1)), x0bar=np.zeros(4),
+                Pi0=np.zeros((4, 4)), dPhi=np.zeros((p, 4, 4)), dGamma=np.zeros((p, 4, 1)), dH=np.zeros((p, 1, 4)),
+                dQ=np.zeros((p, 1, 1)), dR=dR, dx0bar=np.zeros((p, 4)), dPi0=np.zeros((p, 4, 4)),
+            )  # fmt: skip
+            object.__setattr__(self, "_system_templates", t)
+        return t
 
     def search_candidates(self, z: np.ndarray) -> np.ndarray:
         """Starting candidates for :func:`aqf.identify`'s search, from the data alone.

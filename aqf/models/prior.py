@@ -20,6 +20,9 @@ deterministic, data-derived starting candidates (the search before the local opt
 
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import numpy as np
 
 from ..lqg import SearchPlan
@@ -60,12 +63,37 @@ def cosinor_fit(
 
 def _cosinor_coef(z: np.ndarray, tau: float, period: float, harmonics: int) -> tuple[np.ndarray, float, np.ndarray]:
     """The coefficients and residual variance of :func:`cosinor_fit`, and its design matrix."""
+    fit = _cosinor_residuals(z, tau, period, harmonics)
+    return fit.coef, fit.resid_var, fit.X
+
+
+class _CosinorResiduals(NamedTuple):
+    coef: np.ndarray
+    resid_var: float
+    X: np.ndarray
+    """The design at the measured samples ``k`` (read-only: shared between series of one length)."""
+    k: np.ndarray
+    """The indices of the measured samples."""
+    resid: np.ndarray
+    """z[k] - X coef."""
+
+
+def _cosinor_residuals(z: np.ndarray, tau: float, period: float, harmonics: int) -> _CosinorResiduals:
+    """The least-squares cosinor of the measured samples of z with its residuals."""
     k = np.flatnonzero(np.isfinite(z))
-    X = cosinor_design(k, tau, period, harmonics)
+    X = _complete_design(k.size, tau, period, harmonics) if k.size == z.shape[0] else cosinor_design(k, tau, period, harmonics)
     coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
     dof = max(k.size - X.shape[1], 1)
-    resid_var = float(np.sum((z[k] - X @ coef) ** 2) / dof)
-    return coef, resid_var, X
+    resid = z[k] - X @ coef
+    return _CosinorResiduals(coef, float(np.sum(resid**2) / dof), X, k, resid)
+
+
+@functools.lru_cache(maxsize=16)
+def _complete_design(n: int, tau: float, period: float, harmonics: int) -> np.ndarray:
+    """:func:`cosinor_design` at the samples 0..n-1 (a series without gaps), made once per length."""
+    X = cosinor_design(np.arange(n), tau, period, harmonics)
+    X.setflags(write=False)
+    return X
 
 
 #: Inflation of the cosinor's OLS covariance in the "auto" prior used for filtering and
@@ -123,15 +151,30 @@ def moment_theta(
     (slope). Only a start for the search: no filter pass, no claim of efficiency.
     ``coef``: the :func:`cosinor_fit` coefficients of z when the caller has them.
     """
-    k = np.flatnonzero(np.isfinite(z))
     if coef is None:
-        coef, _, _ = _cosinor_coef(z, tau, period, harmonics)
-    e = np.full(z.shape[0], np.nan)
-    e[k] = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
-    complete = k.size == z.shape[0]  # then every residual and product is finite: no selection to make
-    mean = np.mean if complete else np.nanmean  # the same sum and count when nothing is missing
-    e = e - mean(e)
-    var0 = float(mean(e * e))
+        fit = _cosinor_residuals(z, tau, period, harmonics)
+        k, resid = fit.k, fit.resid
+    else:
+        k = np.flatnonzero(np.isfinite(z))
+        resid = z[k] - cosinor_design(k, tau, period, harmonics) @ coef
+    return _moment_from_residuals(resid, k, z.shape[0], tau=tau, R=R, max_lag=max_lag)
+
+
+def _moment_from_residuals(resid: np.ndarray, k: np.ndarray, N: int, *, tau: float, R: float, max_lag: int = 12) -> np.ndarray:
+    """:func:`moment_theta` from the cosinor residuals ``resid`` at the measured samples k of N.
+
+    Without gaps each mean is the sum over the count (what np.mean computes), and the line
+    is np.polyfit's least squares of degree 1 (:func:`_line`).
+    """
+    e = np.full(N, np.nan)
+    e[k] = resid
+    complete = k.size == N  # then every residual and product is finite: no selection to make
+    if complete:
+        e = e - float(e.sum()) / N
+        var0 = float((e * e).sum()) / N
+    else:
+        e = e - np.nanmean(e)
+        var0 = float(np.nanmean(e * e))
     lags, acov = [], []
     for L in range(1, max_lag + 1):
         prod = e[L:] * e[:-L]
@@ -139,14 +182,14 @@ def moment_theta(
             prod = prod[np.isfinite(prod)]
         if prod.size < 8:
             break
-        c = float(prod.mean())
+        c = float(prod.sum()) / prod.size
         if c <= 0:
             break
         lags.append(L)
         acov.append(c)
     sig2_floor = max(var0 - R, 0.1 * R, 1e-12)
     if len(lags) >= 2:
-        slope, intercept = np.polyfit(np.array(lags, float), np.log(acov), 1)
+        slope, intercept = _line(np.array(lags, float), np.log(acov))
         d = float(np.clip(np.exp(slope), 1e-3, 1.0 - 1e-6))
         sig2 = float(np.exp(intercept))
     elif len(lags) == 1:
@@ -158,6 +201,16 @@ def moment_theta(
     return np.array([lam, np.sqrt(max(sig2, 1e-12))])
 
 
+def _line(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(slope, intercept) of the least-squares line: ``np.polyfit(x, y, 1)``'s operations
+    (its columns scaled to unit norm, lstsq with its rcond), without its argument checks."""
+    lhs = np.column_stack([x, np.ones_like(x)])  # np.vander(x, 2)
+    scale = np.sqrt((lhs * lhs).sum(axis=0))
+    lhs /= scale
+    c = np.linalg.lstsq(lhs, y, rcond=len(x) * np.finfo(float).eps)[0]
+    return c / scale
+
+
 def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
     """A moment estimate of the measurement noise variance R from the cosinor residuals.
 
@@ -167,9 +220,9 @@ def moment_noise(z: np.ndarray, *, tau: float, period: float) -> float:
     5 % of c(0). Only a start for the search (docs/accuracy.md, "The measurement noise R
     as a parameter").
     """
-    coef, resid_var, _ = _cosinor_coef(z, tau, period, 1)
-    sig = moment_theta(z, tau=tau, period=period, R=0.0, coef=coef)[1]
-    return float(max(resid_var - sig * sig, 0.05 * resid_var))
+    fit = _cosinor_residuals(z, tau, period, 1)
+    sig = _moment_from_residuals(fit.resid, fit.k, z.shape[0], tau=tau, R=0.0)[1]
+    return float(max(fit.resid_var - sig * sig, 0.05 * fit.resid_var))
 
 
 #: The rows of the search grid: lambda tau (correlation times from 55 h to 3 min at tau = 5 min).
@@ -189,9 +242,9 @@ def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, har
     lambda tau in :data:`GRID_LAMBDA_TAU`, sigma = s0 x :data:`GRID_SIGMA_FACTORS` with
     s0 = sqrt(max(var(e) - R, R)) the residual scale.
     """
-    coef, resid_var, _ = _cosinor_coef(z, tau, period, harmonics)
-    theta_m = moment_theta(z, tau=tau, period=period, R=R, harmonics=harmonics, coef=coef)
-    s0 = float(np.sqrt(max(resid_var - R, R)))
+    fit = _cosinor_residuals(z, tau, period, harmonics)
+    theta_m = _moment_from_residuals(fit.resid, fit.k, z.shape[0], tau=tau, R=R)
+    s0 = float(np.sqrt(max(fit.resid_var - R, R)))
     lams = np.array(GRID_LAMBDA_TAU) / tau
     sigs = s0 * np.array(GRID_SIGMA_FACTORS)
     grid = np.array([[lam, sig] for lam in lams for sig in sigs])
@@ -207,6 +260,13 @@ def grid_plan(candidates: np.ndarray) -> SearchPlan:
     of the grid), and the moment estimate, when it is the best, ends the search.
     Rows beyond the grid are evaluated first and have no neighbours.
     """
+    first, neighbours = _grid_order(len(candidates))
+    return SearchPlan(np.asarray(candidates, dtype=float), first, neighbours)
+
+
+@functools.lru_cache(maxsize=8)
+def _grid_order(n_candidates: int) -> tuple[tuple[int, ...], tuple[tuple[int, ...], ...]]:
+    """``first`` and ``neighbours`` of :func:`grid_plan` for ``n_candidates`` candidates (made once)."""
     n_rows, n_cols = len(GRID_LAMBDA_TAU), len(GRID_SIGMA_FACTORS)
 
     def index(i: int, j: int) -> int:
@@ -218,10 +278,10 @@ def grid_plan(candidates: np.ndarray) -> SearchPlan:
               if (di, dj) != (0, 0) and 0 <= i + di < n_rows and 0 <= j + dj < n_cols)
         for i, j in (divmod(k - 1, n_cols) for k in grid)
     ]  # fmt: skip
-    extra = tuple(range(1 + n_rows * n_cols, len(candidates)))
+    extra = tuple(range(1 + n_rows * n_cols, n_candidates))
     neighbours += [()] * len(extra)
     first = (0,) + tuple(index(i, j) for i, j in FIRST_CELLS) + extra
-    return SearchPlan(np.asarray(candidates, dtype=float), first, tuple(neighbours))
+    return first, tuple(neighbours)
 
 
 def search_plan(z: np.ndarray, *, tau: float, period: float, R: float, harmonics: int = 1) -> SearchPlan:
