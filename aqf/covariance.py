@@ -87,8 +87,9 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
     the last s - 1 samples join the last window), and the same Newey-West Omega covers
     the correlation between the two parts.
     """
-    eps = np.nan_to_num(res.eps)  # dropped components contribute nothing
-    deps = np.nan_to_num(res.deps)
+    complete = res.complete  # no component dropped: nothing to zero, every window a row
+    eps = res.eps if complete else np.nan_to_num(res.eps)  # dropped components contribute nothing
+    deps = res.deps if complete else np.nan_to_num(res.deps)
     scores = np.einsum("tr,ptr->tp", eps, deps)  # s_t = eps_t^T deps_t
     A_sum = np.einsum("ptr,qtr->pq", deps, deps)
     rows = np.isfinite(res.eps).any(axis=1)
@@ -110,16 +111,27 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
     for L in range(1, min(lags, T - 1) + 1):
         gam = sc[L:].T @ sc[:-L] / T
         omega += (1.0 - L / (lags + 1.0)) * (gam + gam.T)
-    Ainv_omega = solve_psd(A, omega)
-    return solve_psd(A, Ainv_omega.T) / T
+    p = A.shape[0]
+    try:
+        _check_solvable(A)
+        Ainv_omega = np.linalg.solve(A, omega)
+        return np.linalg.solve(A, Ainv_omega.T) / T
+    except np.linalg.LinAlgError:
+        return np.full((p, p), np.nan)
 
 
 def solve_psd(A: np.ndarray, rhs: np.ndarray | None = None) -> np.ndarray:
+    """A^-1 rhs (rhs = I by default), NaN where A is not finite or cond(A) > 1e14."""
     p = A.shape[0]
     rhs = np.eye(p) if rhs is None else rhs
     try:
-        if not np.all(np.isfinite(A)) or np.linalg.cond(A) > 1e14:
-            raise np.linalg.LinAlgError
+        _check_solvable(A)
         return np.linalg.solve(A, rhs)
     except np.linalg.LinAlgError:
         return np.full((p, rhs.shape[1]), np.nan)
+
+
+def _check_solvable(A: np.ndarray) -> None:
+    """LinAlgError unless A is finite and cond(A) <= 1e14."""
+    if not np.all(np.isfinite(A)) or np.linalg.cond(A) > 1e14:
+        raise np.linalg.LinAlgError

@@ -112,22 +112,29 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
     Gaps are closed up (the statistic then slightly understates correlation across gaps).
     """
     x = np.asarray(x, dtype=float)
-    x = x[np.isfinite(x)]
+    finite = np.isfinite(x)
+    if not finite.all():
+        x = x[finite]
     n = x.size
     if lags is None:
         lags = int(min(20, max(1, n // 5)))
-    mean, var = float(np.mean(x)), float(np.var(x))
+    if n == 0:  # np.mean and np.var of nothing: NaN
+        return Whiteness(0.0, 1.0, 0, math.nan, math.nan)
+    # np.mean and np.var(ddof=0, 1) are these sums over these counts
+    mean = float(x.sum()) / n
+    xc = x - mean
+    squares = float((xc * xc).sum())
+    var = squares / n
     if n < 3 or var == 0.0:
         return Whiteness(0.0, 1.0, 0, mean, var)
     lags = int(min(lags, n - 1))
-    xc = x - mean
     denom = float(xc @ xc)
     q = 0.0
     for k in range(1, lags + 1):
         rho = float(xc[k:] @ xc[:-k]) / denom
         q += rho * rho / (n - k)
     q *= n * (n + 2)
-    return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, float(np.var(x, ddof=1)))
+    return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, squares / (n - 1))
 
 
 def estimate(

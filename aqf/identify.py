@@ -220,7 +220,7 @@ def identify(
     opts = options(model)
     z, _ = on_model_grid(model, z, tz=tz)
     problem = prepare(model, z, purpose=PRIOR_PURPOSE[opts.method])
-    if bounds is None or theta0 is None:  # the series may narrow the defaults (the floor of R)
+    if _defaults_differ(model, problem.model, bounds is None, theta0 is None):  # the series may narrow them (the floor of R)
         opts = options(problem.model)
     obj = Objective(problem, opts.method, opts.burn_in, callback)
     lo, hi = np.log(opts.bounds[:, 0]), np.log(opts.bounds[:, 1])
@@ -238,6 +238,16 @@ def identify(
         if calibrated:
             local, cov = _calibrated_fit(obj, local, fallback)
     return _result(obj, opts, start, local, cov, lo, hi, calibrated)
+
+
+def _defaults_differ(model: ParametrisedModel, resolved: ParametrisedModel, bounds: bool, theta0: bool) -> bool:
+    """Whether the resolved model changes a default the fit takes (``bounds``, ``theta0``: it
+    takes that default), so that the options must be checked again for it."""
+    if resolved is model:
+        return False
+    if bounds and not np.array_equal(resolved.default_bounds(), model.default_bounds()):
+        return True
+    return theta0 and not np.array_equal(resolved.default_theta0(), model.default_theta0())
 
 
 class _Start(NamedTuple):
