@@ -80,7 +80,7 @@ from .lqg import ParametrisedModel, Purpose, SearchPlan
 from .quantisation import R_MIN, data_resolution
 from .timestamps import on_model_grid
 from .objective import Objective
-from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome
+from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome, newton_decrement
 from .options import METHODS, OPTIMIZERS, FitOptions, check_fit_options
 
 __all__ = ["FitResult", "identify", "METHODS", "OPTIMIZERS", "PRIOR_PURPOSE", "fisher_information"]
@@ -326,13 +326,13 @@ def _predicted_decrease(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.nd
     ev = obj.evaluate(u)
     g = obj.grad_u(u)
     A = obj.curvature_u(u)
-    free = ~(((u <= lo + 1e-9) & (g > 0)) | ((u >= hi - 1e-9) & (g < 0)))
-    if not free.any():
+    free = [not ((x <= a + 1e-9 and d > 0) or (x >= b - 1e-9 and d < 0))
+            for x, d, a, b in zip(u.tolist(), g.tolist(), lo.tolist(), hi.tolist())]  # fmt: skip
+    if not any(free):
         return 0.0  # every parameter on a bound with the gradient pointing out: KKT point
     if not np.all(np.isfinite(A)) or not np.isfinite(ev.value):
         return float("nan")
-    step = np.linalg.lstsq(A[np.ix_(free, free)], g[free], rcond=1e-12)[0]
-    return 0.5 * float(g[free] @ step)
+    return newton_decrement(A if all(free) else A[np.ix_(free, free)], g[free], rcond=1e-12)
 
 
 def _scale_not_identified(obj: Objective, local: LocalOutcome, cov: np.ndarray, hi: np.ndarray) -> bool:

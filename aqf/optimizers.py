@@ -123,7 +123,13 @@ class _StructuredSecant:
         if sSs != 0.0:
             self.S *= min(1.0, abs(float(step @ y_sharp)) / abs(sSs))
         r = y_sharp - self.S @ step
-        self.S += (np.outer(r, dg) + np.outer(dg, r)) / ys - float(r @ step) * np.outer(dg, dg) / ys**2
+        rs, ys2 = float(r @ step), ys**2
+        # S += (r dg^T + dg r^T) / ys - (r^T s) dg dg^T / ys^2, element by element as numpy does it
+        rl, dl, S = r.tolist(), dg.tolist(), self.S.tolist()
+        self.S = np.array([
+            [S[i][j] + ((rl[i] * dl[j] + dl[i] * rl[j]) / ys - rs * (dl[i] * dl[j]) / ys2) for j in range(len(dl))]
+            for i in range(len(dl))
+        ])  # fmt: skip
 
     def reset(self) -> bool:
         """Forget S; whether there was one to forget."""
@@ -256,13 +262,68 @@ def _damped_step(A: np.ndarray, g: np.ndarray, free: list[bool]) -> list[float]:
     """-A^-1 g over the free variables (0 elsewhere), or -g there when A is singular or
     the solve is not finite (as a list of floats)."""
     try:
-        x = (-np.linalg.solve(A, g[free])).tolist()
+        x = [-v for v in solve(A, g if all(free) else g[free])]
     except np.linalg.LinAlgError:
         x = None
     if x is None or not all(math.isfinite(v) for v in x):
         x = (-g[free]).tolist()
     it = iter(x)
     return [next(it) if f else 0.0 for f in free]
+
+
+def solve(A: np.ndarray, b: np.ndarray) -> list[float]:
+    """``np.linalg.solve(A, b)`` as a list, for 2 x 2 by :func:`_solve2` (the same bits).
+
+    Raises LinAlgError where ``np.linalg.solve`` does (a zero pivot).
+    """
+    if A.shape == (2, 2):
+        x = _solve2(A.tolist(), b.tolist())
+        if x is not None:
+            return x
+    return np.linalg.solve(A, b).tolist()
+
+
+#: Veltkamp's splitting constant 2^27 + 1: x * it splits a float64 into two 26-bit halves.
+_SPLIT = 134217729.0
+#: Products in this range of magnitudes have an exact error term by Dekker's method.
+_EXACT_PRODUCT = (1e-250, 1e250)
+
+
+def _fma(a: float, b: float, c: float) -> float:
+    """a * b + c rounded once, as the fused multiply-add of the CPU (math.fma from Python
+    3.13 on): Dekker's exact product p + e = a b, then the correctly rounded sum of p, e, c."""
+    p = a * b
+    t = _SPLIT * a
+    a_hi = t - (t - a)
+    a_lo = a - a_hi
+    t = _SPLIT * b
+    b_hi = t - (t - b)
+    b_lo = b - b_hi
+    e = ((a_hi * b_hi - p) + a_hi * b_lo + a_lo * b_hi) + a_lo * b_lo
+    return math.fsum((p, e, c))
+
+
+def _solve2(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """LAPACK's dgesv of a 2 x 2 system (OpenBLAS's: LU with partial pivoting, the multiplier
+    by the pivot's reciprocal, the updates of the right-hand side fused), in floats; None
+    where the emulation is not exact (non-finite entries, products outside
+    :data:`_EXACT_PRODUCT`), so that numpy solves it. tests/test_optimizers.py holds it to
+    ``np.linalg.solve`` bit for bit.
+    """
+    (a00, a01), (a10, a11) = a
+    b0, b1 = b
+    if abs(a10) > abs(a00):  # the pivot: the first of the largest magnitudes
+        a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
+    if a00 == 0.0 or not all(math.isfinite(v) for v in (a00, a01, a10, a11, b0, b1)):
+        return None
+    l = a10 * (1.0 / a00)
+    u11 = a11 - l * a01
+    if u11 == 0.0 or not all(_EXACT_PRODUCT[0] < abs(v) < _EXACT_PRODUCT[1] for v in (l * b0, a01 * b0 / u11)):
+        return None
+    x1 = _fma(-l, b0, b1) / u11
+    if not _EXACT_PRODUCT[0] < abs(a01 * x1) < _EXACT_PRODUCT[1]:
+        return None
+    return [_fma(-a01, x1, b0) / a00, x1]
 
 
 def _norm(step) -> float:
