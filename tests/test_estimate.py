@@ -125,3 +125,16 @@ def test_daily_mean_std_is_calibrated_with_the_auto_prior():
         est = aqf.estimate(aqf.Drcm4(), THETA_TRUE, z)
         hits.append(abs(est.daily_mean_final - U_STAR) < 1.96 * est.daily_mean_final_std)
     assert np.mean(hits) >= 0.85
+
+
+def test_ljung_box_mean_and_variances_are_numpys():
+    """ljung_box takes the mean and the variance as the sums numpy takes: the same bits as
+    np.mean and np.var (ddof 1; ddof 0 for fewer than 3 values), with gaps and without."""
+    rng = np.random.default_rng(23)
+    for i in range(500):
+        x = rng.standard_normal(int(rng.integers(3, 300))) * 10 ** rng.uniform(-3, 3) + rng.uniform(-40, 40)
+        if i % 2:
+            x[rng.random(x.size) < 0.2] = np.nan
+        w, finite = ljung_box(x), x[np.isfinite(x)]
+        ddof = 1 if finite.size >= 3 else 0
+        assert (w.mean, w.variance) == (float(np.mean(finite)), float(np.var(finite, ddof=ddof)))

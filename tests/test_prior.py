@@ -127,3 +127,55 @@ def test_the_estimate_prior_is_the_filter_prior_with_the_diffuse_covariance(R):
             assert a.tobytes() == b.tobytes(), f.name
         else:
             assert a == b, f.name
+
+
+def test_the_moment_line_is_np_polyfit_bit_for_bit():
+    from aqf.models.prior import _line
+
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        n = int(rng.integers(2, 13))
+        x, y = np.arange(1.0, n + 1.0), rng.standard_normal(n) * 10 ** rng.uniform(-3, 1)
+        assert _line(x, y).tolist() == np.polyfit(x, y, 1).tolist()
+
+
+@pytest.mark.parametrize("gaps", [False, True])
+def test_the_moment_estimate_from_the_cosinor_residuals_is_the_one_from_its_coefficients(gaps):
+    """moment_theta with the coefficients given recomputes the residuals with the design; the
+    search's path reuses the cosinor's own residuals and a design made once per length."""
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=17)
+    if gaps:
+        z[40:70] = np.nan
+    coef, _, _ = cosinor_fit(z, TAU, PERIOD)
+    with_coef = moment_theta(z, tau=TAU, period=PERIOD, R=R, coef=coef)
+    assert moment_theta(z, tau=TAU, period=PERIOD, R=R).tolist() == with_coef.tolist()
+    assert search_candidates(z, tau=TAU, period=PERIOD, R=R)[0].tolist() == with_coef.tolist()
+
+
+@pytest.mark.parametrize("prior", ["paper", "diffuse", "auto"])
+@pytest.mark.parametrize("purpose", ["aqf", "likelihood", "estimate"])
+def test_the_resolved_prior_is_what_replace_gives(prior, purpose):
+    """prior_for builds the resolved model without its __post_init__ checks: the same fields
+    as dataclasses.replace, which runs them."""
+    from dataclasses import fields, replace
+
+    model = aqf.Drcm4(u_star=U_STAR, prior=prior) if prior == "paper" else aqf.Drcm4(prior=prior)
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=3)
+    resolved = model.prior_for(purpose, z)
+    checked = replace(resolved, x0bar=np.array(resolved.x0bar), Pi0=np.array(resolved.Pi0))
+    for f in fields(aqf.Drcm4):
+        a, b = getattr(resolved, f.name), getattr(checked, f.name)
+        assert (np.array_equal(a, b) and not a.flags.writeable) if isinstance(a, np.ndarray) else a == b, f.name
+    assert resolved.system(np.array(THETA_TRUE)).Pi0.tolist() == checked.system(np.array(THETA_TRUE)).Pi0.tolist()
+
+
+def test_a_prior_that_fails_its_checks_is_refused_naming_it():
+    """What prior_for resolves without __post_init__ is checked for the two rules that can
+    fail (x0bar finite, a positive diagonal of Pi0); a failure raises the usual error."""
+    model = aqf.Drcm4(prior="auto")
+    with pytest.raises(aqf.InputError) as e:
+        model._explicit(np.array([np.nan, 0.0, 0.0, 36.0]), np.eye(4))
+    assert e.value.field == "x0bar"
+    with pytest.raises(aqf.errors.NotPositiveDefiniteError) as e:
+        model._explicit(np.zeros(4), np.diag([1.0, 0.0, 1.0, 1.0]))
+    assert e.value.field == "Pi0"

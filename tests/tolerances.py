@@ -108,3 +108,9 @@ THRESHOLD_QUANTILE_ATOL = 0.1
 #: ulp each. Times without a fraction are exact integers and must be equal.
 ULPS_TIMESTAMP = 2
 ATOL_TIMESTAMP_FRACTION = 1e-14
+
+#: The Newton decrement g^T A^+ g / 2 by cofactors (aqf.optimizers.newton_decrement) against
+#: the SVD of np.linalg.lstsq, for matrices whose determinant is at least 1e-4 of the product
+#: of their diagonal (the closed form's domain: cond of the correlation matrix <~ 1e5, so the
+#: cofactor sums lose at most ~1e5 eps ~ 2e-11 relative; measured: 3e-13 over 2000 draws).
+RTOL_DECREMENT_CLOSED_FORM = 1e-10
