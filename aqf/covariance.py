@@ -131,7 +131,34 @@ def solve_psd(A: np.ndarray, rhs: np.ndarray | None = None) -> np.ndarray:
         return np.full((p, rhs.shape[1]), np.nan)
 
 
+#: The largest condition number :func:`solve_psd` solves with.
+_MAX_COND = 1e14
+
+
 def _check_solvable(A: np.ndarray) -> None:
-    """LinAlgError unless A is finite and cond(A) <= 1e14."""
-    if not np.all(np.isfinite(A)) or np.linalg.cond(A) > 1e14:
+    """LinAlgError unless A is finite and cond(A) <= 1e14 (np.linalg.cond, its SVD skipped
+    for a 2 x 2 A that :func:`_well_conditioned_2x2` shows far below that)."""
+    if not np.all(np.isfinite(A)):
         raise np.linalg.LinAlgError
+    if A.shape == (2, 2) and _well_conditioned_2x2(A.tolist()):
+        return
+    if np.linalg.cond(A) > _MAX_COND:
+        raise np.linalg.LinAlgError
+
+
+def _well_conditioned_2x2(a: list[list[float]]) -> bool:
+    """Whether cond(A) < 1e13, a tenth of :data:`_MAX_COND`, provably from the closed form.
+
+    The singular values of a 2 x 2 A satisfy s1 s2 = |det A| and s1^2 + s2^2 = |A|_F^2, so
+    cond = s1 / s2 = s1^2 / |det| <= |A|_F^2 / |det|. Where |det| is at least 1e-8 of
+    |a d| + |b c|, its rounding error is below 1e-7 relative, and a bound below 1e13 leaves
+    cond far inside the threshold whatever the SVD rounds (for such matrices it is accurate
+    to a few ulps); else the SVD decides.
+    """
+    (a00, a01), (a10, a11) = a
+    det = a00 * a11 - a01 * a10
+    size = abs(a00 * a11) + abs(a01 * a10)
+    if not abs(det) >= 1e-8 * size or det == 0.0:
+        return False
+    frobenius2 = a00 * a00 + a01 * a01 + a10 * a10 + a11 * a11
+    return frobenius2 / abs(det) < 0.1 * _MAX_COND
