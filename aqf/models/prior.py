@@ -21,6 +21,7 @@ deterministic, data-derived starting candidates (the search before the local opt
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -190,15 +191,21 @@ def _moment_from_residuals(resid: np.ndarray, k: np.ndarray, N: int, *, tau: flo
     sig2_floor = max(var0 - R, 0.1 * R, 1e-12)
     if len(lags) >= 2:
         slope, intercept = _line(np.array(lags, float), np.log(acov))
-        d = float(np.clip(np.exp(slope), 1e-3, 1.0 - 1e-6))
+        d = _clip(float(np.exp(slope)), 1e-3, 1.0 - 1e-6)
         sig2 = float(np.exp(intercept))
     elif len(lags) == 1:
-        d = float(np.clip(acov[0] / sig2_floor, 1e-3, 1.0 - 1e-6))
+        d = _clip(acov[0] / sig2_floor, 1e-3, 1.0 - 1e-6)
         sig2 = sig2_floor
     else:
         d, sig2 = 0.5, sig2_floor
     lam = -np.log(d) / tau
-    return np.array([lam, np.sqrt(max(sig2, 1e-12))])
+    return np.array([lam, math.sqrt(max(sig2, 1e-12))])  # sqrt is correctly rounded in both
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float: max(x, lo), then min(., hi), NaN passed through."""
+    x = x if (x != x or x > lo) else lo
+    return x if (x != x or x < hi) else hi
 
 
 def _line(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -244,11 +251,9 @@ def search_candidates(z: np.ndarray, *, tau: float, period: float, R: float, har
     """
     fit = _cosinor_residuals(z, tau, period, harmonics)
     theta_m = _moment_from_residuals(fit.resid, fit.k, z.shape[0], tau=tau, R=R)
-    s0 = float(np.sqrt(max(fit.resid_var - R, R)))
-    lams = np.array(GRID_LAMBDA_TAU) / tau
-    sigs = s0 * np.array(GRID_SIGMA_FACTORS)
-    grid = np.array([[lam, sig] for lam in lams for sig in sigs])
-    return np.vstack([theta_m[None, :], grid])
+    s0 = math.sqrt(max(fit.resid_var - R, R))
+    rows = [theta_m.tolist()] + [[lt / tau, s0 * f] for lt in GRID_LAMBDA_TAU for f in GRID_SIGMA_FACTORS]
+    return np.array(rows)
 
 
 def grid_plan(candidates: np.ndarray) -> SearchPlan:
