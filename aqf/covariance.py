@@ -107,10 +107,7 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
     A = A_sum / T
     sc = scores - scores.mean(axis=0)
     lags = int(np.ceil(1.5 * T ** (1.0 / 3.0)))
-    omega = sc.T @ sc / T
-    for L in range(1, min(lags, T - 1) + 1):
-        gam = sc[L:].T @ sc[:-L] / T
-        omega += (1.0 - L / (lags + 1.0)) * (gam + gam.T)
+    omega = _newey_west(sc, lags)
     p = A.shape[0]
     try:
         _check_solvable(A)
@@ -118,6 +115,25 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
         return np.linalg.solve(A, Ainv_omega.T) / T
     except np.linalg.LinAlgError:
         return np.full((p, p), np.nan)
+
+
+def _newey_west(sc: np.ndarray, lags: int) -> np.ndarray:
+    """Omega = Gamma_0 + sum_L (1 - L / (lags + 1)) (Gamma_L + Gamma_L^T), Gamma_L = sc[L:]^T sc[:-L] / T.
+
+    The products by numpy (BLAS); the p x p sums element by element in floats, the same
+    operations as numpy's elementwise ones.
+    """
+    T = sc.shape[0]
+    omega = (sc.T @ sc / T).tolist()
+    p = len(omega)
+    for L in range(1, min(lags, T - 1) + 1):
+        gam = (sc[L:].T @ sc[:-L]).tolist()
+        w = 1.0 - L / (lags + 1.0)
+        for i in range(p):
+            row = omega[i]
+            for j in range(p):
+                row[j] += w * (gam[i][j] / T + gam[j][i] / T)
+    return np.array(omega)
 
 
 def solve_psd(A: np.ndarray, rhs: np.ndarray | None = None) -> np.ndarray:
