@@ -220,7 +220,7 @@ def identify(
     opts = options(model)
     z, _ = on_model_grid(model, z, tz=tz)
     problem = prepare(model, z, purpose=PRIOR_PURPOSE[opts.method])
-    if _defaults_differ(model, problem.model, bounds is None, theta0 is None):  # the series may narrow them (the floor of R)
+    if _defaults_differ(model, problem.model, bounds is None, theta0 is None):  # the series narrows them (R's floor)
         opts = options(problem.model)
     obj = Objective(problem, opts.method, opts.burn_in, callback)
     lo, hi = np.log(opts.bounds[:, 0]), np.log(opts.bounds[:, 1])

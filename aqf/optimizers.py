@@ -209,7 +209,8 @@ def damped_newton(obj, u0, lo, hi, max_evaluations: int, tol: float, secant: boo
             A = A0 if mu == 0.0 else A0 + mu * np.diag(np.diag(A0) + 1e-300)
             step = _damped_step(A, g, free)
             blocked = box.blocked(ul, step)
-            if any(blocked) and any(f and not b for f, b in zip(free, blocked)):  # the step would leave the box at once: hold those
+            if any(blocked) and any(f and not b for f, b in zip(free, blocked)):
+                # the step would leave the box at once: hold those
                 free = [f and not b for f, b in zip(free, blocked)]
                 A0 = Iu[np.ix_(free, free)]
                 continue
@@ -358,7 +359,8 @@ class _Box:
 
     def shortened(self, u: list[float], step: list[float]) -> list[float]:
         """``step`` times the largest alpha <= 1 that keeps u + alpha step inside the box (0 at least)."""
-        room = [(b - x) / s if s > 0 else ((a - x) / s if s < 0 else math.inf) for x, s, a, b in zip(u, step, self.lo, self.hi)]
+        room = [(b - x) / s if s > 0 else ((a - x) / s if s < 0 else math.inf)
+                for x, s, a, b in zip(u, step, self.lo, self.hi)]  # fmt: skip
         least = room[0]
         for r in room[1:]:  # np.min: the first NaN, else the smallest
             if least != least:

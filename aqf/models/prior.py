@@ -82,7 +82,10 @@ class _CosinorResiduals(NamedTuple):
 def _cosinor_residuals(z: np.ndarray, tau: float, period: float, harmonics: int) -> _CosinorResiduals:
     """The least-squares cosinor of the measured samples of z with its residuals."""
     k = np.flatnonzero(np.isfinite(z))
-    X = _complete_design(k.size, tau, period, harmonics) if k.size == z.shape[0] else cosinor_design(k, tau, period, harmonics)
+    if k.size == z.shape[0]:
+        X = _complete_design(k.size, tau, period, harmonics)
+    else:
+        X = cosinor_design(k, tau, period, harmonics)
     coef, *_ = np.linalg.lstsq(X, z[k], rcond=None)
     dof = max(k.size - X.shape[1], 1)
     resid = z[k] - X @ coef
@@ -161,7 +164,9 @@ def moment_theta(
     return _moment_from_residuals(resid, k, z.shape[0], tau=tau, R=R, max_lag=max_lag)
 
 
-def _moment_from_residuals(resid: np.ndarray, k: np.ndarray, N: int, *, tau: float, R: float, max_lag: int = 12) -> np.ndarray:
+def _moment_from_residuals(
+    resid: np.ndarray, k: np.ndarray, N: int, *, tau: float, R: float, max_lag: int = 12
+) -> np.ndarray:
     """:func:`moment_theta` from the cosinor residuals ``resid`` at the measured samples k of N.
 
     Without gaps each mean is the sum over the count (what np.mean computes), and the line

@@ -87,7 +87,8 @@ def _cases() -> list[FitCase]:
     cases += [FitCase(9200 + s, method="mle", optimizer="lbfgsb") for s in range(4)]
     cases += [FitCase(9300 + s, method="mle", search=None) for s in range(4)]
     cases += [FitCase(9400 + s, burn_in=10) for s in range(4)]
-    cases += [FitCase(9500 + s, method=m, prior="auto", noise="estimate", probe=True) for s in range(4) for m in ("aqf", "mle")]
+    cases += [FitCase(9500 + s, method=m, prior="auto", noise="estimate", probe=True)
+              for s in range(4) for m in ("aqf", "mle")]  # fmt: skip
     return cases
 
 
@@ -129,7 +130,8 @@ def fit(case: FitCase) -> aqf.FitResult:
 
 def _plain(value):
     if isinstance(value, np.ndarray):
-        return {"dtype": str(value.dtype), "shape": list(value.shape), "values": [_plain(v) for v in value.ravel().tolist()]}
+        values = [_plain(v) for v in value.ravel().tolist()]
+        return {"dtype": str(value.dtype), "shape": list(value.shape), "values": values}
     if isinstance(value, (tuple, list)):
         return [_plain(v) for v in value]
     if isinstance(value, np.generic):  # before float: np.float64 is a float
