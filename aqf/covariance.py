@@ -87,8 +87,9 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
     the last s - 1 samples join the last window), and the same Newey-West Omega covers
     the correlation between the two parts.
     """
-    eps = np.nan_to_num(res.eps)  # dropped components contribute nothing
-    deps = np.nan_to_num(res.deps)
+    complete = res.complete  # no component dropped: nothing to zero, every window a row
+    eps = res.eps if complete else np.nan_to_num(res.eps)  # dropped components contribute nothing
+    deps = res.deps if complete else np.nan_to_num(res.deps)
     scores = np.einsum("tr,ptr->tp", eps, deps)  # s_t = eps_t^T deps_t
     A_sum = np.einsum("ptr,qtr->pq", deps, deps)
     rows = np.isfinite(res.eps).any(axis=1)
@@ -106,20 +107,74 @@ def aqf_covariance(res: AqfResiduals, condition: InnovationCondition | None = No
     A = A_sum / T
     sc = scores - scores.mean(axis=0)
     lags = int(np.ceil(1.5 * T ** (1.0 / 3.0)))
-    omega = sc.T @ sc / T
+    omega = _newey_west(sc, lags)
+    p = A.shape[0]
+    try:
+        _check_solvable(A)
+        Ainv_omega = np.linalg.solve(A, omega)
+        return np.linalg.solve(A, Ainv_omega.T) / T
+    except np.linalg.LinAlgError:
+        return np.full((p, p), np.nan)
+
+
+def _newey_west(sc: np.ndarray, lags: int) -> np.ndarray:
+    """Omega = Gamma_0 + sum_L (1 - L / (lags + 1)) (Gamma_L + Gamma_L^T), Gamma_L = sc[L:]^T sc[:-L] / T.
+
+    The products by numpy (BLAS); the p x p sums element by element in floats, the same
+    operations as numpy's elementwise ones.
+    """
+    T = sc.shape[0]
+    omega = (sc.T @ sc / T).tolist()
+    p = len(omega)
     for L in range(1, min(lags, T - 1) + 1):
-        gam = sc[L:].T @ sc[:-L] / T
-        omega += (1.0 - L / (lags + 1.0)) * (gam + gam.T)
-    Ainv_omega = solve_psd(A, omega)
-    return solve_psd(A, Ainv_omega.T) / T
+        gam = (sc[L:].T @ sc[:-L]).tolist()
+        w = 1.0 - L / (lags + 1.0)
+        for i in range(p):
+            row = omega[i]
+            for j in range(p):
+                row[j] += w * (gam[i][j] / T + gam[j][i] / T)
+    return np.array(omega)
 
 
 def solve_psd(A: np.ndarray, rhs: np.ndarray | None = None) -> np.ndarray:
+    """A^-1 rhs (rhs = I by default), NaN where A is not finite or cond(A) > 1e14."""
     p = A.shape[0]
     rhs = np.eye(p) if rhs is None else rhs
     try:
-        if not np.all(np.isfinite(A)) or np.linalg.cond(A) > 1e14:
-            raise np.linalg.LinAlgError
+        _check_solvable(A)
         return np.linalg.solve(A, rhs)
     except np.linalg.LinAlgError:
         return np.full((p, rhs.shape[1]), np.nan)
+
+
+#: The largest condition number :func:`solve_psd` solves with.
+_MAX_COND = 1e14
+
+
+def _check_solvable(A: np.ndarray) -> None:
+    """LinAlgError unless A is finite and cond(A) <= 1e14 (np.linalg.cond, its SVD skipped
+    for a 2 x 2 A that :func:`_well_conditioned_2x2` shows far below that)."""
+    if not np.all(np.isfinite(A)):
+        raise np.linalg.LinAlgError
+    if A.shape == (2, 2) and _well_conditioned_2x2(A.tolist()):
+        return
+    if np.linalg.cond(A) > _MAX_COND:
+        raise np.linalg.LinAlgError
+
+
+def _well_conditioned_2x2(a: list[list[float]]) -> bool:
+    """Whether cond(A) < 1e13, a tenth of :data:`_MAX_COND`, provably from the closed form.
+
+    The singular values of a 2 x 2 A satisfy s1 s2 = |det A| and s1^2 + s2^2 = |A|_F^2, so
+    cond = s1 / s2 = s1^2 / |det| <= |A|_F^2 / |det|. Where |det| is at least 1e-8 of
+    |a d| + |b c|, its rounding error is below 1e-7 relative, and a bound below 1e13 leaves
+    cond far inside the threshold whatever the SVD rounds (for such matrices it is accurate
+    to a few ulps); else the SVD decides.
+    """
+    (a00, a01), (a10, a11) = a
+    det = a00 * a11 - a01 * a10
+    size = abs(a00 * a11) + abs(a01 * a10)
+    if not abs(det) >= 1e-8 * size or det == 0.0:
+        return False
+    frobenius2 = a00 * a00 + a01 * a01 + a10 * a10 + a11 * a11
+    return frobenius2 / abs(det) < 0.1 * _MAX_COND

@@ -80,7 +80,7 @@ from .lqg import ParametrisedModel, Purpose, SearchPlan
 from .quantisation import R_MIN, data_resolution
 from .timestamps import on_model_grid
 from .objective import Objective
-from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome
+from .optimizers import DECREMENT_TOL, LOCAL_OPTIMIZERS, LocalOutcome, newton_decrement
 from .options import METHODS, OPTIMIZERS, FitOptions, check_fit_options
 
 __all__ = ["FitResult", "identify", "METHODS", "OPTIMIZERS", "PRIOR_PURPOSE", "fisher_information"]
@@ -220,7 +220,7 @@ def identify(
     opts = options(model)
     z, _ = on_model_grid(model, z, tz=tz)
     problem = prepare(model, z, purpose=PRIOR_PURPOSE[opts.method])
-    if bounds is None or theta0 is None:  # the series may narrow the defaults (the floor of R)
+    if _defaults_differ(model, problem.model, bounds is None, theta0 is None):  # the series narrows them (R's floor)
         opts = options(problem.model)
     obj = Objective(problem, opts.method, opts.burn_in, callback)
     lo, hi = np.log(opts.bounds[:, 0]), np.log(opts.bounds[:, 1])
@@ -238,6 +238,16 @@ def identify(
         if calibrated:
             local, cov = _calibrated_fit(obj, local, fallback)
     return _result(obj, opts, start, local, cov, lo, hi, calibrated)
+
+
+def _defaults_differ(model: ParametrisedModel, resolved: ParametrisedModel, bounds: bool, theta0: bool) -> bool:
+    """Whether the resolved model changes a default the fit takes (``bounds``, ``theta0``: it
+    takes that default), so that the options must be checked again for it."""
+    if resolved is model:
+        return False
+    if bounds and not np.array_equal(resolved.default_bounds(), model.default_bounds()):
+        return True
+    return theta0 and not np.array_equal(resolved.default_theta0(), model.default_theta0())
 
 
 class _Start(NamedTuple):
@@ -316,13 +326,13 @@ def _predicted_decrease(obj: Objective, u: np.ndarray, lo: np.ndarray, hi: np.nd
     ev = obj.evaluate(u)
     g = obj.grad_u(u)
     A = obj.curvature_u(u)
-    free = ~(((u <= lo + 1e-9) & (g > 0)) | ((u >= hi - 1e-9) & (g < 0)))
-    if not free.any():
+    free = [not ((x <= a + 1e-9 and d > 0) or (x >= b - 1e-9 and d < 0))
+            for x, d, a, b in zip(u.tolist(), g.tolist(), lo.tolist(), hi.tolist())]  # fmt: skip
+    if not any(free):
         return 0.0  # every parameter on a bound with the gradient pointing out: KKT point
     if not np.all(np.isfinite(A)) or not np.isfinite(ev.value):
         return float("nan")
-    step = np.linalg.lstsq(A[np.ix_(free, free)], g[free], rcond=1e-12)[0]
-    return 0.5 * float(g[free] @ step)
+    return newton_decrement(A if all(free) else A[np.ix_(free, free)], g[free], rcond=1e-12)
 
 
 def _scale_not_identified(obj: Objective, local: LocalOutcome, cov: np.ndarray, hi: np.ndarray) -> bool:
