@@ -19,7 +19,7 @@ from .errors import (
 )
 from .compare import Candidate, Comparison, compare
 from .days import DayRow
-from .estimate import Estimate, Whiteness, estimate
+from .estimate import Estimate, EstimateSummary, Whiteness, estimate, estimate_summary
 from .functional import (
     aqf_residuals,
     aqf_value,
@@ -62,6 +62,7 @@ __all__ = [
     "check_fit_options",
     "FitOptions",
     "estimate",
+    "estimate_summary",
     "compare",
     "Comparison",
     "Candidate",
@@ -71,6 +72,7 @@ __all__ = [
     "scan_steps",
     "steps",
     "Estimate",
+    "EstimateSummary",
     "Whiteness",
     "simulate",
     "aqf_residuals",

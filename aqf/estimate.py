@@ -26,12 +26,12 @@ from scipy.special import chdtrc  # chi-square survival; scipy.stats is slow to 
 from .errors import InputError
 from .functional import prepare, run_filter
 from .lqg import ParametrisedModel, Rhythm, check_theta
-from .days import DayRow, day_rows
+from .days import DayRow, day_bounds, day_rows, resolve_zone
 from .smoother import linear_functional_variance, ud_rts_smoother
 from .timestamps import on_model_grid
 from .udfilter import UDFilterRun
 
-__all__ = ["Estimate", "Whiteness", "estimate", "ljung_box"]
+__all__ = ["Estimate", "EstimateSummary", "Whiteness", "estimate", "estimate_summary", "ljung_box"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +104,23 @@ class Estimate:
     smoothed_state: np.ndarray | None = None
     smoothed_covariance: np.ndarray | None = None
     days: tuple[DayRow, ...] | None = None
+
+
+@dataclass(frozen=True)
+class EstimateSummary:
+    """The fields of an :class:`Estimate` with ``smooth=True`` that are not per sample
+    (:func:`estimate_summary`); ``days`` is None also where its rows were not needed (one
+    local day of a constant daily mean)."""
+
+    daily_mean_final: float
+    daily_mean_final_std: float
+    amplitude: float | None
+    acrophase_minutes: float | None
+    acrophase_clock: str | None
+    whiteness: Whiteness
+    smoothed_daily_mean_overall: float
+    smoothed_daily_mean_overall_std: float
+    days: tuple[DayRow, ...] | None
 
 
 def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
@@ -193,6 +210,64 @@ def estimate(
     )
 
 
+def estimate_summary(
+    model: ParametrisedModel, theta, z, start: datetime | None = None, *, tau: float | None = None,
+    tz: str | tzinfo | None = None,
+) -> EstimateSummary:  # fmt: skip
+    """The summary of ``estimate(model, theta, z, start, smooth=True, tau=tau, tz=tz)``
+    without its per-sample arrays, from the same filter pass.
+
+    Of the filtered states only the last, x[N-1|N-1] and P[N-1|N-1], is formed (the final
+    daily mean and the rhythm read it; the innovations give the whiteness test). The
+    smoother runs only where the summary needs it: for a model whose daily mean is constant
+    (``model.constant_mean``: no process noise on that state, an identity row of Phi) every
+    smoothed value of it is the last filtered one, x_m[t|N] = x_m[N-1|N-1], and so is their
+    average, whose variance is P[N-1|N-1]_mm; with one local day (no per-day rows) those
+    are the smoothed daily mean and its std. A drifting mean or two or more local days (the
+    per-day rows) run the smoother as :func:`estimate` does.
+
+    Every field equals :func:`estimate`'s bit for bit (the daily-mean readout of every
+    model of the library is one state, so its products with the last state are exact in
+    any order), except that the identity's smoothed mean and std are the filter's values
+    where the smoother's carry its own roundings: they differ by about 1e-13 C
+    (tests/tolerances.py ``RTOL_SMOOTHED_MEAN_IDENTITY``).
+    """
+    z, first = on_model_grid(model, z, tz=tz)
+    start = first if start is None else start
+    problem = prepare(model, z, purpose="estimate")
+    theta = check_theta(theta, len(problem.model.param_names))
+    system, run = run_filter(problem, theta, sensitivities=False)
+    if system.m != 1:
+        raise InputError("estimate summarises a series with one output", field="model")
+    N = problem.z.shape[0]
+    x_last, P_last, std_innov = _filtered(problem.z[:, 0], system.H[0], run, last_only=True)
+    readout = problem.model.readout
+    mean, mean_std = _component(readout.daily_mean, x_last, P_last)
+    rhythm = problem.model.rhythm(x_last[-1], N - 1)
+    amplitude, acrophase, clock = (None, None, None) if rhythm is None else _acrophase(rhythm, start)
+    if problem.model.constant_mean and not _several_days(start, tau, tz, N):
+        smoothed_mean, smoothed_std, days = float(mean[-1]), float(mean_std[-1]), None
+    else:
+        smoothed = _smoothed_fields(problem, system, run, start, tau, tz)
+        smoothed_mean, smoothed_std = smoothed["smoothed_daily_mean_overall"], smoothed["smoothed_daily_mean_overall_std"]
+        days = smoothed["days"]
+    return EstimateSummary(
+        daily_mean_final=float(mean[-1]), daily_mean_final_std=float(mean_std[-1]), amplitude=amplitude,
+        acrophase_minutes=acrophase, acrophase_clock=clock, whiteness=ljung_box(std_innov),
+        smoothed_daily_mean_overall=smoothed_mean, smoothed_daily_mean_overall_std=smoothed_std, days=days,
+    )  # fmt: skip
+
+
+def _several_days(start: datetime | None, tau: float | None, tz, N: int) -> bool:
+    """Whether :func:`estimate` would give the N samples two or more per-day rows."""
+    if start is None or tau is None:
+        return False
+    if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0):
+        raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
+    bounds, _ = day_bounds(start, float(tau), N, resolve_zone(start, tz))
+    return len(bounds) > 2
+
+
 def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
     """The ``smoothed_*`` fields and ``days`` of :class:`Estimate` from the UD RTS smoother on the filter pass."""
     sm = ud_rts_smoother(system, run, problem.z)
@@ -219,22 +294,27 @@ def _smoothed_fields(problem, system, run: UDFilterRun, start, tau, tz) -> dict:
     }
 
 
-def _filtered(z: np.ndarray, h: np.ndarray, run: UDFilterRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _filtered(z: np.ndarray, h: np.ndarray, run: UDFilterRun,
+              last_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """x[t|t], P[t|t] and r[t] / sqrt(B[t]) of a one-output pass (h the row of H).
 
     With one output U_B = 1, so G = P h^T and the update is a rank-one correction,
     vectorised over t (a per-sample LAPACK call costs seconds under threaded BLAS).
+    ``last_only``: x[t|t] and P[t|t] of the last sample only, (1, n) and (1, n, n), the
+    same values as the last rows of the whole (each row's sums do not depend on the others).
     """
     N = z.shape[0]
-    P = np.einsum("tij,tj,tkj->tik", run.U[:N], run.d[:N], run.U[:N])  # P = U D U^T
+    rows = slice(N - 1, N) if last_only else slice(0, N)
+    P = np.einsum("tij,tj,tkj->tik", run.U[rows], run.d[rows], run.U[rows])  # P = U D U^T
     obs = np.isfinite(z)
     b = np.where(obs, run.b[:, 0], 0.0)
     d_B = np.where(obs, run.d_B[:, 0], 1.0)
+    std_innov = np.where(obs, b * np.sqrt(d_B), np.nan)  # r / sqrt(B)
+    obs, b, d_B = obs[rows], b[rows], d_B[rows]
     PHt = P @ h  # (N, n)
-    x_f = run.g[:N] + PHt * b[:, None]  # x[t|t] = g + P H^T B^-1 r
+    x_f = run.g[rows] + PHt * b[:, None]  # x[t|t] = g + P H^T B^-1 r
     P_f = P - np.einsum("ti,tj->tij", PHt, PHt) / d_B[:, None, None]  # P - P H^T B^-1 H P
     P_f[~obs] = P[~obs]
-    std_innov = np.where(obs, b * np.sqrt(d_B), np.nan)  # r / sqrt(B)
     return x_f, P_f, std_innov
 
 

@@ -385,3 +385,25 @@ def rabbitmq_vhost() -> tuple[str, Any]:
         subprocess.run([ctl, "delete_vhost", vhost], capture_output=True, timeout=60)
 
     return f"amqp://guest:guest@127.0.0.1:5672/{vhost}", drop
+
+
+#: The fields of a result document that a stored summary may give within a tolerance
+#: instead of bit for bit (see :func:`assert_same_document`).
+IDENTITY_FIELDS = ("smoothed_value", "smoothed_std")
+
+
+def assert_same_document(read: dict[str, Any], doc: dict[str, Any]) -> None:
+    """``read`` (a stored result as a reader gets it) is ``doc`` (``run_job``'s document) bit
+    for bit, compared as JSON text (floats by repr), but for the smoothed daily mean and its
+    std over one local day of a constant mean: the filter's value (aqf.estimate_summary),
+    within RTOL_SMOOTHED_MEAN_IDENTITY of the smoother's."""
+    import json
+
+    from tolerances import RTOL_SMOOTHED_MEAN_IDENTITY
+
+    read, doc = json.loads(json.dumps(read)), json.loads(json.dumps(doc))
+    identity = doc["days"] is None and not doc["model"]["drift"]
+    for key in IDENTITY_FIELDS:
+        got, want = read["daily_mean"].pop(key), doc["daily_mean"].pop(key)
+        assert (abs(got - want) <= RTOL_SMOOTHED_MEAN_IDENTITY * abs(want)) if identity else got == want, key
+    assert json.dumps(read, sort_keys=True, allow_nan=False) == json.dumps(doc, sort_keys=True, allow_nan=False)

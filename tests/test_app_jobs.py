@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
 import pytest
-from app_helpers import series_json, simulated
+from app_helpers import IDENTITY_FIELDS, assert_same_document, series_json, simulated
 
 import aqf
 from app.domain.configs import parse_config_json
@@ -294,29 +295,73 @@ def test_packed_arrays_read_back_bit_for_bit_and_blobs_of_the_earlier_layout_sti
         assert a.tobytes() == arrays[name].astype("<f8").tobytes()
 
 
-@pytest.mark.parametrize("cfg", [{}, {"noise": "fixed", "timezone": "Europe/Berlin"}, {"method": "mle"}])
-def test_the_workers_stored_result_is_the_document_split(cfg):
-    """What the workers run (run_job_stored: no sample times, arrays as arrays) is run_job split."""
-    import json
+def _stored_and_read(series: dict, config: dict) -> tuple[dict, dict]:
+    """What a worker stores (run_job_stored, through JSON as the store keeps it) and the
+    document a reader gets of it (the arrays recomputed by result_arrays)."""
+    from app.domain.jobs import result_arrays, run_job_stored
+    from app.domain.results import join_result
 
-    from app.domain.jobs import run_job_stored
-    from app.domain.results import join_result, split_result
-    from app.store.sql import pack_arrays, unpack_arrays
+    stored = run_job_stored(series, config)
+    assert stored.arrays == {}  # nothing per sample is stored
+    summary = json.loads(json.dumps(stored.summary, allow_nan=False))
+    return summary, join_result(summary, result_arrays(series, config, summary))
 
-    values: list = simulated(seed=23, n=400)
-    values[10:12] = [None, None]
-    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+
+_DOCUMENT_CASES = [  # (id, config, samples, gaps, start, seed)
+    ("one day, R fixed", {"noise": "fixed", "R": 0.125**2}, 288, (), START, 51),
+    ("one day, R estimated, gaps", {}, 288, ((30, 41), (280, 288)), START, 52),
+    ("one day, mle, Berlin", {"method": "mle", "timezone": "Europe/Berlin"}, 288, ((0, 3),), START, 53),
+    ("one day, two harmonics", {"noise": "fixed", "harmonics": 2}, 288, ((100, 104),), START, 54),
+    ("harmonics auto, two days", {"harmonics": "auto"}, 576, ((300, 320),), START, 55),
+    ("three days in Berlin across the change", {"timezone": "Europe/Berlin", "identification_window": "first 24 h"},
+     864, ((10, 12),), datetime(2026, 3, 28, tzinfo=timezone(timedelta(hours=1))), 56),
+    ("two days, R fixed, gaps", {"noise": "fixed"}, 576, ((100, 130),),
+     datetime(2024, 6, 1, 21, 40, tzinfo=timezone(timedelta(hours=-3.5))), 57),
+]
+
+
+@pytest.mark.parametrize("name,cfg,n,gaps,start,seed", _DOCUMENT_CASES, ids=[c[0] for c in _DOCUMENT_CASES])
+def test_the_stored_summary_with_its_recomputed_arrays_is_the_jobs_document(name, cfg, n, gaps, start, seed):
+    """The document a reader gets of a stored result (the summary of run_job_stored and the
+    per-sample arrays recomputed from the series and the stored theta) is run_job's document,
+    the one the job stored before (its summary and arrays), bit for bit: every array, the
+    sample times, theta and its SEs, the per-day rows and the steps; over one local day of a
+    constant mean the smoothed daily mean and its std within RTOL_SMOOTHED_MEAN_IDENTITY."""
+    from app.domain.results import split_result
+
+    values: list = simulated(seed=seed, n=n)
+    for lo, hi in gaps:
+        values[lo:hi] = [None] * (hi - lo)
+    series = parse_series_json(series_json(values, start=start), tolerance=0.1)
     config = parse_config_json(cfg)
     doc = run_job(series, config)
-    stored = run_job_stored(series, config)
-    summary, arrays = split_result(doc, series)
-    assert json.dumps(stored.summary, allow_nan=False, sort_keys=True) == json.dumps(summary, sort_keys=True)
-    assert sorted(stored.arrays) == sorted(arrays)
-    for name, values in arrays.items():
-        np.testing.assert_array_equal(stored.arrays[name], np.array(values, dtype=float))
-    assert split_result(stored, series) is stored
-    assert join_result(json.loads(json.dumps(stored.summary)), unpack_arrays(pack_arrays(stored.arrays))) == doc
+    summary, read = _stored_and_read(series, config)
+    assert_same_document(read, doc)
+    before, _ = split_result(doc, series)  # the summary the job stored with its arrays
+    raw = summary.pop("per_sample")["theta"]  # theta as the fit gave it; the document shows sqrt(R)
+    assert [math.sqrt(v) if name == "noise_std" else v for name, v in zip(doc["theta"], raw)] == [
+        *doc["theta"].values()]
+    for key in IDENTITY_FIELDS:
+        before["daily_mean"].pop(key), summary["daily_mean"].pop(key)
+    assert json.dumps(summary) == json.dumps(before)  # the same fields in the same order
 
+
+def test_a_drifting_mean_is_read_back_with_its_smoothed_arrays(monkeypatch):
+    """The drifting-mean model (chosen by "harmonics": "auto"; here the only candidate) runs
+    the smoother in the job: the stored summary with its recomputed arrays is run_job's
+    document bit for bit, the smoothed daily mean included."""
+    import app.domain.jobs as jobs
+
+    monkeypatch.setattr(jobs, "candidate_models", lambda config, *, interval, n_observed=None: [
+        jobs.build_model(config, interval=interval, harmonics=1, drift=True)])
+    values = [round(float(v), 4) for v in aqf.simulate(aqf.Drcm(drift=True, u_star=36.0), (0.01, 0.3, 0.5), 576,
+                                                          seed=58)]
+    values[200:210] = [None] * 10
+    series = parse_series_json(series_json(values, start=START), tolerance=0.1)
+    config = parse_config_json({"harmonics": "auto"})
+    doc = run_job(series, config)
+    assert doc["model"]["drift"] and doc["daily_mean"]["smoothed_track"] is not None
+    assert_same_document(_stored_and_read(series, config)[1], doc)
 
 
 def _without_shortcuts(monkeypatch):
@@ -351,11 +396,7 @@ def test_the_job_document_is_the_same_without_the_loop_free_shortcuts(monkeypatc
     """The shortcuts of the job's cost (a diagonal UD factor without the recursion, a
     symmetry tried by equality first, the day bounds by bisection in a fixed offset) give
     the same result document, compared as JSON text (floats by repr: bit for bit), the
-    stored form through the store's packing included."""
-    from app.domain.jobs import run_job_stored
-    from app.domain.results import join_result
-    from app.store.sql import pack_arrays, unpack_arrays
-
+    stored summary with the arrays a reader recomputes included."""
     values: list = simulated(seed=seed, n=n)
     for lo, hi in gaps:
         values[lo:hi] = [None] * (hi - lo)
@@ -363,12 +404,11 @@ def test_the_job_document_is_the_same_without_the_loop_free_shortcuts(monkeypatc
     config = parse_config_json(cfg)
 
     def documents():
-        stored = run_job_stored(series, config)
-        back = join_result(json.loads(json.dumps(stored.summary)), unpack_arrays(pack_arrays(stored.arrays)))
-        return [json.dumps(d, sort_keys=True, allow_nan=False) for d in (run_job(series, config), back)]
+        return [json.dumps(d, sort_keys=True, allow_nan=False)
+                for d in (run_job(series, config), _stored_and_read(series, config)[1])]
 
     fast = documents()
     with monkeypatch.context() as m:
         _without_shortcuts(m)
         general = documents()
-    assert fast == general and fast[0] == fast[1]
+    assert fast == general

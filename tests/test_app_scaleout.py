@@ -19,8 +19,8 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import pytest
-from app_helpers import (CeleryWorker, LiveServer, PrivateRedis, assert_problem, csv_text, postgres_database,
-                         rabbitmq_vhost, simulated, submit_csv_batch, wait_batch, wait_job)
+from app_helpers import (CeleryWorker, LiveServer, PrivateRedis, assert_problem, assert_same_document, csv_text,
+                         postgres_database, rabbitmq_vhost, simulated, submit_csv_batch, wait_batch, wait_job)
 
 pytestmark = [pytest.mark.postgres, pytest.mark.scaleout]
 
@@ -148,8 +148,7 @@ def rabbit_cluster(tmp_path_factory):
 
 
 def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
-    from app.domain.jobs import run_job
-    from app.domain.results import stored_result
+    from app.domain.jobs import run_job, stored_result
 
     subjects = {f"S{i:03d}": simulated(seed=500 + i) for i in range(SUBJECTS)}
     batch = cluster.submit_csv(subjects, api=0)
@@ -179,13 +178,14 @@ def _all_succeed_and_match_the_local_function(cluster: Cluster) -> None:
                 local = run_job({k: v for k, v in series.items() if k not in ("id", "owner", "created_at")},
                                 st.get_config(job["config_id"])["config"])
                 assert res["theta"]["lambda"] == local["theta"]["lambda"], sid
-                # bit for bit: what the worker stored is what the same function computes here
-                assert stored_result(st, job_id) == local, sid
+                # what the worker stored, read with its recomputed arrays, is what the same function
+                # computes here (bit for bit but for the smoothed daily mean's identity of one day)
+                assert_same_document(stored_result(st, job), local)
         finally:
             st.dispose()
     assert len(holders) == 2, holders  # both workers took part
     counts = _counts_in_store(cluster, ids)
-    assert counts == {"succeeded": len(ids), "results": len(ids), "arrays": len(ids)}, counts
+    assert counts == {"succeeded": len(ids), "results": len(ids), "arrays": 0}, counts  # arrays: recomputed
 
 
 def test_two_apis_two_workers_redis(redis_cluster):

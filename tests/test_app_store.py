@@ -102,6 +102,36 @@ def test_job_lifecycle(app_store):
     assert app_store.get_result_arrays("missing") is None
 
 
+def test_a_stored_summary_reads_back_with_its_arrays_recomputed_and_an_earlier_result_with_its_own(app_store):
+    """A result stored as the workers store it (the summary with theta; no arrays) reads back
+    as the document, theta back to its bits through the store's JSON (JSONB on PostgreSQL),
+    so the recomputed arrays are the job's; a result stored with its arrays (the form before)
+    reads back with them, in the same store."""
+    from app_helpers import assert_same_document, series_json, simulated
+
+    from app.domain.configs import parse_config_json
+    from app.domain.ingest import parse_series_json
+    from app.domain.jobs import run_job, run_job_stored, stored_result
+    from app.domain.results import split_result
+
+    config = parse_config_json({})
+    values = simulated(seed=71)
+    values[5:9] = [None] * 4
+    payload = parse_series_json(series_json(values), tolerance=0.1)
+    s = app_store.create_series([payload, payload])
+    c = app_store.create_config(config)
+    _, jobs = app_store.create_jobs([(s[0]["id"], c["id"]), (s[1]["id"], c["id"])])
+    doc = run_job(payload, config)
+    now, before = run_job_stored(payload, config), split_result(doc, payload)
+    for job, (summary, arrays) in zip(jobs, (now, before)):
+        assert _claim(app_store, job["id"])
+        assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result=summary, arrays=arrays)
+    assert app_store.get_result_arrays(jobs[0]["id"]) is None
+    assert app_store.get_result(jobs[0]["id"])["per_sample"]["theta"] == now.summary["per_sample"]["theta"]
+    assert_same_document(stored_result(app_store, app_store.get_job(jobs[0]["id"])), doc)
+    assert stored_result(app_store, app_store.get_job(jobs[1]["id"])) == doc
+
+
 def test_erasure_takes_the_result_arrays_and_tenants_see_only_their_own(app_store):
     from sqlalchemy import func, select
 

@@ -18,7 +18,7 @@ import aqf
 from aqf.estimate import ljung_box
 from reference.sm_drcm4 import Drcm4StateSpace
 from reference.systems import rel_err
-from tolerances import RTOL_FILTER_VS_KF
+from tolerances import RTOL_FILTER_VS_KF, RTOL_SMOOTHED_MEAN_IDENTITY
 from constants import THETA_TRUE, U_STAR
 
 SEED = 20261212
@@ -125,3 +125,68 @@ def test_daily_mean_std_is_calibrated_with_the_auto_prior():
         est = aqf.estimate(aqf.Drcm4(), THETA_TRUE, z)
         hits.append(abs(est.daily_mean_final - U_STAR) < 1.96 * est.daily_mean_final_std)
     assert np.mean(hits) >= 0.85
+
+
+_SUMMARY_EXACT = ("daily_mean_final", "daily_mean_final_std", "amplitude", "acrophase_minutes", "acrophase_clock",
+                  "whiteness")
+
+
+def _summary_cases():
+    start = datetime(2026, 1, 1, 21, 40, tzinfo=timezone.utc)
+    gaps = [0, 1, 100, 101, 102, 287]  # the start and the last sample missing
+    return [  # (id, model, samples, gaps, start, tz)
+        ("drcm4 one day", aqf.Drcm4(u_star=U_STAR), 288, gaps, start.replace(hour=0, minute=0), None),
+        ("drcm4 R estimated, paper prior", aqf.Drcm4(u_star=U_STAR, R="estimate", prior="paper"), 288, (), None, None),
+        ("harmonics 2, diffuse prior", aqf.Drcm(harmonics=2, prior="diffuse"), 288, gaps, start, None),
+        ("drifting mean, one day", aqf.Drcm(drift=True), 288, gaps, start.replace(hour=0, minute=0), None),
+        ("drcm4 three days in Berlin", aqf.Drcm4(u_star=U_STAR), 864, gaps,
+         datetime(2026, 3, 28, tzinfo=timezone.utc), "Europe/Berlin"),
+        ("drifting mean, two days", aqf.Drcm(drift=True), 576, (), start, None),
+    ]
+
+
+@pytest.mark.parametrize("name,model,n,gaps,start,tz", _summary_cases(), ids=[c[0] for c in _summary_cases()])
+def test_the_estimates_summary_is_the_smoothed_estimates(name, model, n, gaps, start, tz):
+    """aqf.estimate_summary gives the fields of aqf.estimate(smooth=True) that are not per
+    sample: bit for bit, and the smoothed daily mean and its std also bit for bit where the
+    smoother runs (a drifting mean, several local days); over one local day of a constant
+    mean they are the last filtered value within RTOL_SMOOTHED_MEAN_IDENTITY."""
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, n, seed=SEED + n)
+    z[[g for g in gaps if g < n]] = np.nan
+    theta = np.r_[THETA_TRUE, [0.02] * (len(model.param_names) - 2)]
+    full = aqf.estimate(model, theta, z, start=start, smooth=True, tau=model.tau, tz=tz)
+    summary = aqf.estimate_summary(model, theta, z, start=start, tau=model.tau, tz=tz)
+    for field in _SUMMARY_EXACT:
+        assert getattr(summary, field) == getattr(full, field), field
+    smoother_runs = not model.constant_mean or (start is not None and len(full.days) > 1)
+    if smoother_runs:
+        assert summary.days == full.days
+        assert summary.smoothed_daily_mean_overall == full.smoothed_daily_mean_overall
+        assert summary.smoothed_daily_mean_overall_std == full.smoothed_daily_mean_overall_std
+    else:
+        assert summary.days is None
+        assert summary.smoothed_daily_mean_overall == summary.daily_mean_final
+        assert summary.smoothed_daily_mean_overall_std == summary.daily_mean_final_std
+        assert rel_err(summary.smoothed_daily_mean_overall, full.smoothed_daily_mean_overall) \
+            <= RTOL_SMOOTHED_MEAN_IDENTITY
+        assert abs(summary.smoothed_daily_mean_overall_std - full.smoothed_daily_mean_overall_std) \
+            <= RTOL_SMOOTHED_MEAN_IDENTITY * full.smoothed_daily_mean_overall_std
+
+
+@pytest.mark.parametrize("model", [aqf.Drcm4(u_star=U_STAR), aqf.Drcm(harmonics=3, prior="diffuse")],
+                         ids=["drcm4", "harmonics 3"])
+def test_a_constant_mean_is_smoothed_to_its_last_filtered_value(model):
+    """The identity estimate_summary relies on, on the smoother itself: for a state without
+    process noise and an identity row of Phi, x_m[t|N] = x_m[N-1|N-1] and P[t|N]_mm =
+    P[N-1|N-1]_mm for every t (within RTOL_SMOOTHED_MEAN_IDENTITY), and the daily mean's
+    row of Phi is e_m and its process noise is zero."""
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 288, seed=SEED + 7)
+    z[[0, 50, 51, 287]] = np.nan
+    full = aqf.estimate(model, THETA_TRUE, z, smooth=True)
+    m = int(np.flatnonzero(model.readout.daily_mean)[0])
+    system = aqf.prepare(model, z, purpose="estimate").model.system(np.asarray(THETA_TRUE))
+    np.testing.assert_array_equal(system.Phi[m], np.eye(system.n)[m])
+    assert np.all(system.Gamma[m] == 0.0)
+    assert np.max(np.abs(full.smoothed_daily_mean / full.daily_mean_final - 1.0)) <= RTOL_SMOOTHED_MEAN_IDENTITY
+    assert np.max(np.abs(full.smoothed_daily_mean_std / full.daily_mean_final_std - 1.0)) \
+        <= RTOL_SMOOTHED_MEAN_IDENTITY

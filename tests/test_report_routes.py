@@ -9,8 +9,8 @@ import xml.etree.ElementTree as ET
 import pytest
 from matplotlib import image as mimage
 
-from app.domain.jobs import run_job
-from app.domain.results import failure_document, split_result, stored_result
+from app.domain.jobs import run_job, run_job_stored, stored_result
+from app.domain.results import failure_document, split_result
 from app.render.table import SUMMARY_COLUMNS
 from app_helpers import app_client, app_null_executor, assert_problem, csv_text, series_json, simulated  # noqa: F401
 
@@ -18,7 +18,8 @@ import aqf
 
 
 def _finish(client, job_id: str, result: dict | None = None, error: dict | None = None) -> None:
-    """Complete the job as a worker does: claimed under a lease, the result stored as summary + arrays."""
+    """Complete the job under a lease; a result document is stored as the summary and arrays
+    of :func:`split_result` (as results were stored before their arrays were recomputed)."""
     store = client.app.state.store
     assert store.claim_jobs([job_id], "test-worker", 60.0) == [job_id]
     if result is None:
@@ -29,12 +30,15 @@ def _finish(client, job_id: str, result: dict | None = None, error: dict | None 
 
 
 def _run(client, job_id: str) -> dict:
-    """Run the job the way a worker does and store its result."""
+    """Run the job the way a worker does (run_job_stored: the summary, no arrays) and store its
+    result; the document a reader gets of it."""
     store = client.app.state.store
     job = store.get_job(job_id)
-    result = run_job(store.get_series(job["series_id"]), store.get_config(job["config_id"])["config"])
-    _finish(client, job_id, result)
-    return result
+    series = {k: v for k, v in store.get_series(job["series_id"]).items() if k not in ("id", "owner", "created_at")}
+    stored = run_job_stored(series, store.get_config(job["config_id"])["config"])
+    assert store.claim_jobs([job_id], "test-worker", 60.0) == [job_id]
+    assert store.finish_job(job_id, "succeeded", worker_id="test-worker", result=stored.summary, arrays=stored.arrays)
+    return stored_result(store, store.get_job(job_id))
 
 
 @pytest.fixture
@@ -158,7 +162,7 @@ def test_results_csv_of_1000_subjects_equals_the_job_results(big_client):
         assert float(row["amplitude"]) == result["circadian"]["amplitude"]
         assert row["acrophase_clock"] == result["circadian"]["acrophase_clock"]
         assert float(row["cosinor_mesor"]) == result["cosinor"]["mesor"]
-        stored = stored_result(store, row["job_id"])  # warnings as the job stored them
+        stored = stored_result(store, store.get_job(row["job_id"]))  # warnings as the job stored them
         assert row["warnings"] == ";".join(w["code"] for w in stored.get("warnings") or [])
         assert row["subject_id"] == store.get_series(job["series_id"])["subject_id"]
     assert sum(r["status"] == "failed" for r in rows) == len(failed)

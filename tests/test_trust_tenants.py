@@ -136,6 +136,51 @@ def test_another_tenants_ids_are_not_found(app_client):
     assert a.get(f"/v1/jobs/{jid}").json()["status"] == "queued"
 
 
+def test_the_arrays_recomputed_on_reading_come_from_the_tenants_own_series(app_client):
+    """Two tenants' succeeded jobs stored as workers store them (the summary; the per-sample
+    arrays recomputed when read): each tenant's result, plot and report are drawn from its
+    own series and theta, the other tenant's job is not found on any of them, and the
+    store's tenant view gives no result of another tenant's job to recompute."""
+    import json
+
+    from app_helpers import simulated
+
+    from app.domain.jobs import run_job, run_job_stored, stored_result
+    from app.domain.results import ARRAY_FIELDS, OPTIONAL_ARRAY_FIELDS
+    from app.store.tenant import TenantStore
+
+    store, a, b = app_client.app.state.store, app_client, auth(new_key(app_client.app, "tenant-b"))
+    jobs = {}
+    for headers, seed in (({}, 61), (b, 62)):
+        values = simulated(seed=seed)
+        jid = a.post("/v1/jobs", json={"series": series_json(values), "config": {}}, headers=headers).json()["id"]
+        job = store.get_job(jid)
+        series = {k: v for k, v in store.get_series(job["series_id"]).items() if k not in ("id", "owner", "created_at")}
+        config = store.get_config(job["config_id"])["config"]
+        stored = run_job_stored(series, config)
+        assert store.claim_jobs([jid], "w1", 30.0) == [jid]
+        assert store.finish_job(jid, "succeeded", worker_id="w1", result=stored.summary, arrays=stored.arrays)
+        jobs[jid] = (headers, run_job(series, config))
+    (ja, (_, doc_a)), (jb, (_, doc_b)) = jobs.items()
+    assert doc_a["circadian"]["curve"] != doc_b["circadian"]["curve"]
+    for jid, (headers, doc) in jobs.items():
+        result = a.get(f"/v1/jobs/{jid}/result", headers=headers).json()
+        assert {k: v for k, v in result["theta"].items() if k in doc["theta"]} == doc["theta"]
+        for section, key in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS:  # every per-sample array, bit for bit
+            got, want = result, doc
+            for name in (*section, key):
+                got, want = got[name], want[name]
+            assert json.dumps(got) == json.dumps(want), (section, key)
+        assert a.get(f"/v1/jobs/{jid}/plot.svg", headers=headers).status_code == 200
+        assert a.get(f"/v1/jobs/{jid}/report", headers=headers).status_code == 200
+    for jid, headers in ((ja, b), (jb, {})):
+        for url in (f"/v1/jobs/{jid}/result", f"/v1/jobs/{jid}/plot.svg", f"/v1/jobs/{jid}/report"):
+            assert_problem(a.get(url, headers=headers), 404, "id")
+    owner_a = store.get_job(ja)["owner"]
+    assert stored_result(TenantStore(store, "tenant-b"), store.get_job(ja)) is None
+    assert stored_result(TenantStore(store, owner_a), store.get_job(jb)) is None
+
+
 # ----------------------------------------------------------------------------- quotas
 def test_requests_per_minute(tmp_path):
     with make_client(tmp_path, quota_requests_per_minute=3) as c:

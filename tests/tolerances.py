@@ -108,3 +108,13 @@ THRESHOLD_QUANTILE_ATOL = 0.1
 #: ulp each. Times without a fraction are exact integers and must be equal.
 ULPS_TIMESTAMP = 2
 ATOL_TIMESTAMP_FRACTION = 1e-14
+
+#: The smoothed daily mean of one local day of a constant mean (x_m with no process noise,
+#: an identity row of Phi) taken as the last filtered value (aqf.estimate_summary) against
+#: the smoother's average of x_m[t|N] (aqf.estimate): equal in exact arithmetic, the
+#: smoother's backward recursion adds about one rounding per sample, so the two differ by
+#: up to ~N eps relative (N <= 1440 for one day at 1-min sampling: 3.2e-13). Relative to the
+#: value for the mean and to the std for the std. Measured on 60 one-day subjects of the
+#: service benchmark: 9.2e-14 C on a mean of ~36 C (2.6e-15 relative), 1.7e-15 C on a std of
+#: ~0.09 C (1.9e-14 relative).
+RTOL_SMOOTHED_MEAN_IDENTITY = 1e-12

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query, Response
 
 from ..domain.notify import check_callback
-from ..domain.results import stored_result
+from ..domain.jobs import stored_result
 from ..domain.specs import get_or_404, resolve_job_spec, submit_jobs
 from ..problems import ProblemError, field_error, invalid
 from ..schemas import ID_PATTERN, JobCreate, JobPage, JobPublic, ResultPublic
@@ -72,5 +72,5 @@ def get_result(job_id: IdPath, store: TenantStoreDep) -> Any:
         if job["status"] == "failed" and job["error"]:
             detail += f" ({job['error'].get('detail')})"
         raise ProblemError(409, detail, errors=[field_error("status", f"{job['status']}, not succeeded")])
-    res = stored_result(store, job_id) or {}
+    res = stored_result(store, job) or {}
     return {**res, "job_id": job_id, "series_id": job["series_id"], "config_id": job["config_id"]}

@@ -14,7 +14,7 @@ from typing import Any, Iterator
 from ..problems import ProblemError, field_error
 from ..render.table import summary_row
 from ..store.base import JobStore
-from .results import stored_result
+from .jobs import stored_result
 from .specs import get_or_404
 
 #: Jobs read from the store per page while a batch is streamed.
@@ -37,8 +37,8 @@ def succeeded_job(store: JobStore, job_id: str) -> JobDocuments:
     if job["status"] != "succeeded":
         raise ProblemError(409, f"job {job_id} is {job['status']}: no result to draw",
                            errors=[field_error("status", f"{job['status']}, not succeeded")])
-    result = stored_result(store, job_id)
     series = store.get_series(job["series_id"])
+    result = None if series is None else stored_result(store, job, series)
     if result is None or series is None:  # pragma: no cover - the store keeps them with the job
         raise ProblemError(409, f"job {job_id} has no stored result", errors=[field_error("status", "no result")])
     config = store.get_config(job["config_id"])
@@ -59,7 +59,7 @@ def batch_page(store: JobStore, batch_id: str, *, limit: int, cursor: str | None
         subject = {"job_id": job["id"], "status": job["status"], "subject_id": subject_id, "error": row["error"],
                    "row": row}
         if with_documents:  # the rows need the summary only; plots need the per-sample arrays too
-            subject.update(result=stored_result(store, job["id"]) if result is not None else None, series=series)
+            subject.update(result=stored_result(store, job, series) if result is not None else None, series=series)
         subjects.append(subject)
     return subjects, next_cursor
 

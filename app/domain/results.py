@@ -84,30 +84,61 @@ def result_document(*, times: list[str], times_utc: list[str] | None = None, **p
 
     ``times`` are the RFC 3339 times of the samples in the series' zone ``parts["zone"]``
     (the offset in force at each), ``times_utc`` the same in UTC; ``parts`` are the keyword
-    arguments of :func:`_document`.
+    arguments of :func:`_document`, whose ``estimate`` is the whole :class:`aqf.Estimate`.
     """
-    return _document(times=times, times_utc=times_utc, n_samples=len(times), array=_nums, **parts)
+    return _document(times=times, times_utc=times_utc, n_samples=len(times),
+                     samples=per_sample_arrays(parts["estimate"], _nums), **parts)
+
+
+#: The key of a stored summary that says how its per-sample arrays are recomputed: the fit's
+#: theta as float64 values (the summary shows an estimated R as its std, which would not give
+#: the same bits back). A summary without it was stored with its arrays.
+PER_SAMPLE = "per_sample"
 
 
 def stored_result_document(*, series: dict[str, Any], **parts: Any) -> StoredResult:
-    """The same result as :func:`result_document`, split as the store keeps it, made without
-    the sample times and the lists of numbers that :func:`split_result` would drop again:
-    ``join_result(*stored_result_document(...))`` is the document."""
-    doc = _document(times=None, times_utc=None, n_samples=len(series["values"]), array=_float64, **parts)
-    return StoredResult(*split_result(doc, series))
+    """The result as the store keeps it: the summary of :func:`result_document` (what
+    :func:`split_result` leaves of it, with the time axis) and no arrays, made from the
+    estimate's summary (:func:`aqf.estimate_summary`); its per-sample arrays are recomputed
+    when read, from the series and ``summary["per_sample"]["theta"]``
+    (:func:`app.domain.jobs.stored_result`)."""
+    summary = _document(times=None, times_utc=None, n_samples=len(series["values"]), samples=None, **parts)
+    summary["time_axis"] = _time_axis(series)
+    summary[PER_SAMPLE] = {"theta": [float(v) for v in parts["fit"].theta]}
+    return StoredResult(summary, {})
 
 
 def _float64(a: Any) -> Any:
     return np.asarray(a, dtype=float)
 
 
-def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, model_arguments: dict[str, Any],
-              fit_options: dict[str, Any], config: dict[str, Any], times: list[str] | None,
-              times_utc: list[str] | None, n_samples: int, array: Callable[[Any], Any],
+def per_sample_arrays(estimate: aqf.Estimate, array: Callable[[Any], Any] = _float64) -> dict[str, Any]:
+    """The per-sample arrays of a result document by their stored names (``ARRAY_FIELDS``,
+    and ``OPTIONAL_ARRAY_FIELDS`` when the estimate was smoothed), each made by ``array``."""
+    arrays = {
+        "daily_mean.track.values": array(estimate.daily_mean),
+        "daily_mean.track.std": array(estimate.daily_mean_std),
+        "circadian.curve": array(estimate.curve),
+        "circadian.predicted_curve": array(estimate.predicted_curve),
+        "circadian.component": array(estimate.circadian),
+        "diagnostics.standardized_innovations": array(estimate.standardized_innovations),
+    }
+    if estimate.smoothed_daily_mean is not None:
+        arrays.update({"daily_mean.smoothed_track.values": array(estimate.smoothed_daily_mean),
+                       "daily_mean.smoothed_track.std": array(estimate.smoothed_daily_mean_std),
+                       "circadian.smoothed_curve": array(estimate.smoothed_curve)})
+    return arrays
+
+
+def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate | aqf.EstimateSummary, model: aqf.Drcm,
+              model_arguments: dict[str, Any], fit_options: dict[str, Any], config: dict[str, Any],
+              times: list[str] | None, times_utc: list[str] | None, n_samples: int, samples: dict[str, Any] | None,
               identification_samples: int, start: datetime, cosinor: dict[str, Any],
               zone: str | None = None, choice: aqf.Comparison | None = None,
               steps: aqf.StepScan | None = None) -> dict[str, Any]:
-    """The result document, its per-sample arrays made by ``array`` (lists of numbers, or arrays).
+    """The result document with the per-sample arrays ``samples`` (:func:`per_sample_arrays`),
+    or without them (``samples`` None: the summary as :func:`split_result` leaves it, of a
+    smoothed estimate, whose ``estimate`` may then be an :class:`aqf.EstimateSummary`).
 
     ``start`` is the aware time of the first sample; ``model_arguments`` and ``fit_options``
     are what :class:`aqf.Drcm` and :func:`aqf.identify` were given (``theta0`` None: the
@@ -158,24 +189,23 @@ def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, mo
         "daily_mean": {
             "value": _num(estimate.daily_mean_final),
             "std": _num(estimate.daily_mean_final_std),
-            "track": {"times": times, "values": array(estimate.daily_mean), "std": array(estimate.daily_mean_std)},
+            "track": {} if samples is None else _track(samples, "daily_mean.track", times),
             "smoothed_value": _num(estimate.smoothed_daily_mean_overall),
             "smoothed_std": _num(estimate.smoothed_daily_mean_overall_std),
-            "smoothed_track": None if estimate.smoothed_daily_mean is None else {
-                "times": times, "values": array(estimate.smoothed_daily_mean),
-                "std": array(estimate.smoothed_daily_mean_std)},
+            "smoothed_track": {"times": None} if samples is None else (
+                _track(samples, "daily_mean.smoothed_track", times)
+                if "daily_mean.smoothed_track.values" in samples else None),
         },
         "circadian": {
-            "times": times,
-            "curve": array(estimate.curve),
-            "predicted_curve": array(estimate.predicted_curve),
-            "component": array(estimate.circadian),
+            **({} if samples is None else {"times": times, "curve": samples["circadian.curve"],
+                                           "predicted_curve": samples["circadian.predicted_curve"],
+                                           "component": samples["circadian.component"]}),
             "amplitude": _num(estimate.amplitude),
             "acrophase_clock": estimate.acrophase_clock,
             "acrophase_clock_utc": clock_utc(acrophase, start) if estimate.acrophase_clock else None,
             "acrophase_minutes": acrophase,
-            "times_utc": times_utc if times_utc is not None else [],
-            "smoothed_curve": None if estimate.smoothed_curve is None else array(estimate.smoothed_curve),
+            **({} if samples is None else {"times_utc": times_utc if times_utc is not None else [],
+                                           "smoothed_curve": samples.get("circadian.smoothed_curve")}),
         },
         "diagnostics": {
             "whiteness": {
@@ -185,7 +215,8 @@ def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, mo
                 "mean": _num(w.mean),
                 "variance": _num(w.variance),
             },
-            "standardized_innovations": array(estimate.standardized_innovations),
+            **({} if samples is None else
+               {"standardized_innovations": samples["diagnostics.standardized_innovations"]}),
         },
         "days": _days(estimate.days if steps is None else steps.days),
         "steps": _steps(model, steps),
@@ -196,6 +227,11 @@ def _document(*, fit: aqf.FitResult, estimate: aqf.Estimate, model: aqf.Drcm, mo
         ],
         "cosinor": cosinor,
     }
+
+
+def _track(samples: dict[str, Any], name: str, times: list[str] | None) -> dict[str, Any]:
+    """A track of the document: its times, the values and their std (``name + ".values"``, ``".std"``)."""
+    return {"times": times, "values": samples[name + ".values"], "std": samples[name + ".std"]}
 
 
 def _days(rows: tuple[aqf.DayRow, ...] | None) -> list[dict[str, Any]] | None:
@@ -341,15 +377,13 @@ def split_result(result: dict[str, Any] | StoredResult,
         section = _optional_section(summary, path)
         if section is not None:
             section["times"] = None  # regenerated on reading
-    summary["time_axis"] = {"start": series["start"], "interval_minutes": float(series["interval_minutes"]),
-                            "zone": series.get("zone")}
+    summary["time_axis"] = _time_axis(series)
     return summary, arrays
 
 
-def stored_result(store: Any, job_id: str) -> dict[str, Any] | None:
-    """The whole result document of a job from the store (summary and arrays joined), or None."""
-    summary = store.get_result(job_id)
-    return None if summary is None else join_result(summary, store.get_result_arrays(job_id))
+def _time_axis(series: dict[str, Any]) -> dict[str, Any]:
+    """What the sample times of a stored result are made from (:func:`join_result`)."""
+    return {"start": series["start"], "interval_minutes": float(series["interval_minutes"]), "zone": series.get("zone")}
 
 
 def join_result(summary: dict[str, Any], arrays: dict[str, Any] | None) -> dict[str, Any]:
@@ -358,6 +392,7 @@ def join_result(summary: dict[str, Any], arrays: dict[str, Any] | None) -> dict[
         return summary
     doc = copy.deepcopy(summary)
     axis = doc.pop("time_axis")
+    doc.pop(PER_SAMPLE, None)
     for path, key in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS:
         name = ".".join((*path, key))
         if name in arrays:
