@@ -5,13 +5,15 @@
 
 The stages of ``app.domain.jobs.run_job_stored`` called one after another on the cohort and
 config of the service benchmark (the 4dDRCM with R fixed): the prior resolved for the fit,
-the fit, the estimate's parts (its prior, the filter pass, the filtered states, the
-whiteness test, the smoother, the per-day rows, the smoothed daily mean's variance), the
-cosinor and the result document; then what the answer costs on its way to the store (the
-pipe's pickling both ways, packing the arrays, the summary's JSON). Then the whole job in
-one call and ``aqf.identify`` of the reference's model (what ``identify_many`` runs per
-subject) in the same process, so their ratio holds on a loaded machine. CPU time
-(time.process_time), summed over the subjects. Not a test: nothing is asserted.
+the fit, the parts of the estimate's summary (``aqf.estimate_summary``: its prior, the
+filter pass, the last filtered state and the innovations, the whiteness test; one local
+day of a constant mean runs no smoother), the cosinor and the summary document; then what
+the answer costs on its way to the store (the pipe's pickling both ways, the summary's
+JSON). Then the whole job in one call and ``aqf.identify`` of the reference's model (what
+``identify_many`` runs per subject) in the same process, so their ratio holds on a loaded
+machine, and what a reader of the whole document pays once per read (the per-sample arrays
+recomputed: ``app.domain.jobs.result_arrays``). CPU time (time.process_time), summed over
+the subjects. Not a test: nothing is asserted.
 """
 
 from __future__ import annotations
@@ -52,12 +54,9 @@ def stage_times(series: list[dict], config: dict) -> dict[str, float]:
     from app.domain.ingest import series_times
     from app.domain.jobs import series_array
     from app.domain.results import stored_result_document
-    from app.store.sql import pack_arrays
     from aqf.cosinor import cosinor
-    from aqf.days import day_rows
     from aqf.functional import prepare, run_filter
     from aqf.identify import PRIOR_PURPOSE
-    from aqf.smoother import linear_functional_variance, ud_rts_smoother
 
     est = importlib.import_module("aqf.estimate")
     spent: dict[str, float] = defaultdict(float)
@@ -80,39 +79,39 @@ def stage_times(series: list[dict], config: dict) -> dict[str, float]:
         fit = aqf.identify(resolved, z[:n_id], **options)
         stage("fit: identify")
         problem = prepare(model, z, purpose="estimate")
-        stage("estimate: its prior (prepare)")
+        stage("estimate summary: its prior (prepare)")
         system, run = run_filter(problem, fit.theta, sensitivities=False)
-        stage("estimate: the filter pass")
-        *_, innovations = est._filtered(problem.z[:, 0], system.H[0], run)
-        stage("estimate: the filtered states")
+        stage("estimate summary: the filter pass")
+        *_, innovations = est._filtered(problem.z[:, 0], system.H[0], run, last_only=True)
+        stage("estimate summary: the last filtered state, the innovations")
         est.ljung_box(innovations)
-        stage("estimate: whiteness (Ljung-Box)")
-        smoothed = ud_rts_smoother(system, run, problem.z)
-        stage("estimate: the smoother")
-        day_rows(problem.model, smoothed, problem.z, tau=interval, start=start, tz=config.get("timezone"))
-        stage("estimate: the per-day rows")
-        n = problem.z.shape[0]
-        linear_functional_variance(smoothed, np.full(n, 1.0 / n), problem.model.readout.daily_mean)
-        smoothed.covariance  # noqa: B018 - what the estimate multiplies out
-        stage("estimate: the smoothed mean's variance, covariances")
-        estimate = aqf.estimate(model, fit.theta, z, start=start, smooth=True, tau=interval,
-                                tz=config.get("timezone"))
-        stage("(the estimate in one call)")
+        stage("estimate summary: whiteness (Ljung-Box)")
+        summary = aqf.estimate_summary(model, fit.theta, z, start=start, tau=interval, tz=config.get("timezone"))
+        stage("(the estimate summary in one call)")
         cos = cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()
         stage("cosinor")
-        stored = stored_result_document(series=s, fit=fit, estimate=estimate, model=model, model_arguments=arguments,
+        stored = stored_result_document(series=s, fit=fit, estimate=summary, model=model, model_arguments=arguments,
                                         fit_options=options, config=config, start=start, zone=s.get("zone"),
                                         identification_samples=n_id, choice=None, cosinor=cos)
-        stage("the result document")
+        stage("the summary document")
         message = pickle.dumps(("succeeded", "job", {"result": stored.summary, "arrays": stored.arrays}))
         stage("answer: pickled for the pipe")
         pickle.loads(message)
         stage("answer: unpickled by the parent")
-        pack_arrays(stored.arrays)
-        stage("writer: the arrays packed")
         json.dumps(stored.summary)
         stage("writer: the summary's JSON")
     return spent
+
+
+def reading_times(series: list[dict], config: dict) -> float:
+    """Seconds of CPU to recompute the per-sample arrays of each job's stored summary (a read)."""
+    from app.domain.jobs import result_arrays, run_job_stored
+
+    summaries = [json.loads(json.dumps(run_job_stored(s, config).summary)) for s in series]
+    t0 = time.process_time()
+    for s, summary in zip(series, summaries):
+        result_arrays(s, config, summary)
+    return time.process_time() - t0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, seconds in spent.items():
         print(f"  {name:55s} {1e3 * seconds / n:7.3f} ms")
     summed = sum(v for k, v in spent.items() if not k.startswith("("))
-    print(f"  {'sum of the stages (without the estimate in one call)':55s} {1e3 * summed / n:7.3f} ms")
+    print(f"  {'sum of the stages (without the call in parentheses)':55s} {1e3 * summed / n:7.3f} ms")
     t0 = time.process_time()
     for s in series:
         run_job_stored(s, config)
@@ -145,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     fit = (time.process_time() - t0) / n
     print(f"  run_job_stored in one call {1e3 * job:.2f} ms; identify of the reference's model {1e3 * fit:.2f} ms; "
           f"ratio {job / fit:.2f}")
+    reading = reading_times(series, config) / n
+    print(f"  a read of the whole document: the per-sample arrays recomputed {1e3 * reading:.2f} ms")
     print(f"load after: {os.getloadavg()}")
     return 0
 

@@ -526,3 +526,44 @@ def test_rows_written_by_copy_or_executemany_are_those_of_sqlalchemys_insert(app
     (s1, j1), (s2, j2) = ids["by_insert"], ids["by_writer"]
     assert as_text(series_t, s1) == as_text(series_t, s2)
     assert as_text(jobs_t, j1)[:2] + as_text(jobs_t, j1)[3:] == as_text(jobs_t, j2)[:2] + as_text(jobs_t, j2)[3:]
+
+
+def test_the_webhooks_of_finished_jobs_are_found_in_one_query_and_sent_once(app_store, monkeypatch):
+    """notify_finished asks the store once for a lot of finished jobs (pending_webhooks: one
+    SELECT for jobs without any callback); only a job with its own callback is claimed and
+    sent, a batch's callback once, when its last job has finished; a second notice sends nothing."""
+    from sqlalchemy import event
+
+    import app.domain.notify as notify
+    from app.settings import Settings
+
+    s = app_store.create_series([SERIES])[0]
+    c = app_store.create_config({"name": "c"})
+    batch_id, in_batch = app_store.create_jobs([(s["id"], c["id"])] * 3, batch=True)
+    _, singles = app_store.create_jobs([(s["id"], c["id"])] * 2)
+    app_store.set_webhook(f"job:{singles[0]['id']}", "https://receiver.example/job")
+    app_store.set_webhook(f"batch:{batch_id}", "https://receiver.example/batch")
+    ids = [j["id"] for j in in_batch + singles]
+    statements: list[str] = []
+    event.listen(app_store.engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+    sent: list[tuple[str, dict]] = []
+    monkeypatch.setattr(notify, "_send", lambda store, settings, target, url, payload: sent.append((target, payload)))
+    settings = Settings(webhook_secret="whsec_" + "A" * 32)
+    assert app_store.claim_jobs(ids, W1, 30.0) == ids
+    assert app_store.finish_jobs([Outcome(ids[0], "succeeded", {"a": 1})], worker_id=W1) == [True]
+    statements.clear()
+    notify.notify_finished(app_store, settings, [singles[1]["id"]])  # no callback of its own or of a batch
+    assert sent == [] and len(statements) == 1
+    notify.notify_finished(app_store, settings, [ids[0]])  # its batch not finished yet
+    assert sent == []
+    rows = {r["id"]: r for r in app_store.pending_webhooks(ids)}
+    assert set(rows) == set(ids[:4]) and rows[singles[0]["id"]]["job_hook"] and not rows[ids[0]]["job_hook"]
+    assert all(rows[j]["batch_hook"] for j in ids[:3]) and rows[singles[0]["id"]]["batch_id"] is None
+    assert app_store.finish_jobs([Outcome(j, "succeeded", {"a": 1}) for j in ids[1:]], worker_id=W1) == [True] * 4
+    notify.notify_finished(app_store, settings, ids[1:])
+    assert sorted(target for target, _ in sent) == sorted([f"job:{singles[0]['id']}", f"batch:{batch_id}"])
+    batch_payload = next(p for t, p in sent if t.startswith("batch:"))
+    assert batch_payload["data"]["counts"]["succeeded"] == 3
+    sent.clear()
+    notify.notify_finished(app_store, settings, ids)  # claimed already: sent once
+    assert sent == []

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, Callable
 
 from ..problems import field_error, invalid
 from ..settings import Settings
@@ -64,38 +64,55 @@ def _batch_payload(batch: dict[str, Any]) -> dict[str, Any]:
                                "report": f"/v1/batches/{batch['id']}/report"}}}
 
 
-def notify_finished(store: JobStore, settings: Settings, job_id: str) -> None:
-    """Deliver the job's webhook and, if this job finished its batch, the batch's (each at most once)."""
-    job = store.get_job(job_id)
-    if job is None:
-        return
-    url = store.claim_webhook(f"job:{job_id}")
-    if url is not None:
-        _send(store, settings, f"job:{job_id}", url, _job_payload(job))
-    batch_hook = store.get_webhook(f"batch:{job['batch_id']}") if job.get("batch_id") else None
-    if batch_hook is not None and batch_hook["state"] == "pending":  # counting the batch only when it has a callback
-        batch = store.get_batch(job["batch_id"])
+def notify_finished(store: JobStore, settings: Settings, job_ids: list[str],
+                    deliver_each: Callable[[Callable[[], None]], None] = lambda send: send()) -> None:
+    """Deliver the webhooks of the finished jobs ``job_ids``: each job's, and each batch's whose
+    last job is among them (each at most once).
+
+    One store query finds the jobs with a webhook still pending, theirs or their batch's
+    (:meth:`~app.store.base.JobStore.pending_webhooks`); only those are claimed and sent, and
+    a batch is counted only when it has a pending callback. ``deliver_each(send)`` runs each
+    delivery (a thread of the notifier's pool: a delivery may wait minutes between retries).
+    """
+    rows = store.pending_webhooks(job_ids) if job_ids else []
+    for job in rows:
+        if job["job_hook"]:
+            deliver_each(lambda job=job: _claim_and_send(store, settings, f"job:{job['id']}", _job_payload(job)))
+    for batch_id in dict.fromkeys(job["batch_id"] for job in rows if job["batch_hook"]):
+        batch = store.get_batch(batch_id)
         if batch is not None and sum(batch["counts"][s] for s in FINISHED_STATUSES) == batch["total"]:
-            url = store.claim_webhook(f"batch:{batch['id']}")
-            if url is not None:
-                _send(store, settings, f"batch:{batch['id']}", url, _batch_payload(batch))
+            deliver_each(lambda batch=batch: _claim_and_send(store, settings, f"batch:{batch['id']}",
+                                                             _batch_payload(batch)))
+
+
+def _claim_and_send(store: JobStore, settings: Settings, target: str, payload: dict[str, Any]) -> None:
+    url = store.claim_webhook(target)
+    if url is not None:
+        _send(store, settings, target, url, payload)
 
 
 class Notifier:
-    """Runs :func:`notify_finished` off the executor's thread: a delivery may wait minutes between retries."""
+    """Runs :func:`notify_finished` off the executor's thread, each delivery in a thread of its pool."""
 
     def __init__(self, store: JobStore, settings: Settings, threads: int = 4):
         self.store, self.settings = store, settings
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="aqf-webhook")
 
-    def notify(self, job_id: str) -> None:
-        self._pool.submit(self._deliver, job_id)
+    def notify(self, job_ids: list[str]) -> None:
+        """The jobs ``job_ids`` have finished (one store query for them all)."""
+        if job_ids:
+            self._pool.submit(self._guarded, "jobs", lambda: notify_finished(self.store, self.settings, list(job_ids),
+                                                                             self._deliver))
 
-    def _deliver(self, job_id: str) -> None:
+    def _deliver(self, send: Callable[[], None]) -> None:
+        self._pool.submit(self._guarded, "delivery", send)
+
+    @staticmethod
+    def _guarded(what: str, call: Callable[[], None]) -> None:
         try:
-            notify_finished(self.store, self.settings, job_id)
+            call()
         except Exception as e:  # a store or network failure must not take the executor down
-            log.error("webhook of job %s not delivered: %s", job_id, type(e).__name__)
+            log.error("webhook %s not delivered: %s", what, type(e).__name__)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

@@ -41,8 +41,8 @@ from typing import Any, Callable
 
 from ..store.base import JobStore, Outcome
 from .base import Executor, ExecutorUnavailable
-from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, import_string, is_data_error, retrying,
-                     run_claimed, timeout_problem, unstorable_problem, warmup, worker_identity)
+from .worker import (DEFAULT_JOB_FUNCTION, ConfigCache, LeasePolicy, import_string, retrying, run_claimed,
+                     timeout_problem, warmup, worker_identity, write_outcomes)
 
 log = logging.getLogger("app.executor")
 
@@ -373,28 +373,13 @@ class _Completions:
     def write(self) -> None:
         """Write every kept outcome: in one transaction, or one by one if the store refuses the lot."""
         batch = list(self.outcomes)
-        try:
-            done = retrying(lambda: self.rt.store.finish_jobs(batch, worker_id=self.worker_id), data_errors=True)
-        except Exception as e:  # noqa: BLE001 - a result the store cannot hold (not JSON) fails only its job
-            if not is_data_error(e):
-                raise
-            done = [_complete_alone(self.rt, self.worker_id, o) for o in batch]
+        done = write_outcomes(self.rt.store, batch, worker_id=self.worker_id,
+                              attempt=lambda call: retrying(call, data_errors=True))
         del self.outcomes[:len(batch)]  # kept until written: an interrupted write is written again
+        if self.rt.notifier is not None:
+            self.rt.notifier.notify([o.job_id for o, finished in zip(batch, done) if finished])
         for o, finished in zip(batch, done):
-            if finished and self.rt.notifier is not None:
-                self.rt.notifier.notify(o.job_id)
             log.info("job %s %s", o.job_id, o.status if finished else "finished after cancel: outcome discarded")
-
-
-def _complete_alone(rt: _WorkerRuntime, worker_id: str, o: Outcome) -> bool:
-    """Write one outcome; a result the store cannot hold fails the job instead."""
-    try:
-        return retrying(lambda: rt.store.finish_jobs([o], worker_id=worker_id)[0], data_errors=True)
-    except Exception as e:  # noqa: BLE001
-        if o.status != "succeeded" or not is_data_error(e):
-            raise
-        return retrying(lambda: rt.store.finish_job(o.job_id, "failed", worker_id=worker_id,
-                                                    error=unstorable_problem(o.job_id, type(e).__name__)))
 
 
 def _still_ours(store: JobStore, job_id: str, worker_id: str) -> bool:

@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING, Any
 from ..problems import TYPE_BASE, field_error, problem_document
 from ..store.base import Claim, JobStore, Outcome
 from .base import Executor
-from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, is_data_error, timeout_problem, unstorable_problem,
-                     worker_identity, worker_main)
+from .worker import (DEFAULT_JOB_FUNCTION, LeasePolicy, timeout_problem, unstorable_problem, worker_identity,
+                     worker_main, write_outcome, write_outcomes)
 
 if TYPE_CHECKING:
     from ..domain.notify import Notifier
@@ -215,21 +215,14 @@ class LocalExecutor(Executor):
                 self._on_death(i, w)
 
     def _finish(self, job_id: str, status: str, _attempt: int = 0, **kw: Any) -> bool:
-        """``store.finish_job`` that does not lose a job: a refused write is retried every step.
-
-        A result the store cannot take (not JSON) fails the job; after 40 refused attempts
-        (about 20 s) of a result write, the job is failed instead; a status still not
-        writable is left to the lease: it expires and the job is retried.
+        """Complete one job (:func:`write_outcome`: a result the store cannot hold fails the job)
+        without losing it: a refused write is retried every step; after 40 refused attempts
+        (about 20 s) a result's job is failed instead; a status still not writable is left to
+        the lease: it expires and the job is retried.
         """
         try:
-            finished = self.store.finish_job(job_id, status, worker_id=self.worker_id, **kw)
-            if finished and self.notifier is not None:
-                self.notifier.notify(job_id)
-            return finished
+            finished = write_outcome(self.store, Outcome(job_id, status, **kw), worker_id=self.worker_id)
         except Exception as e:
-            if status == "succeeded" and is_data_error(e):  # the result cannot be stored: fail the job
-                log.error("job %s: result not storable (%s); failing it", job_id, type(e).__name__)
-                return self._finish(job_id, "failed", error=unstorable_problem(job_id, type(e).__name__))
             if _attempt >= 40:
                 if status == "succeeded":
                     return self._finish(job_id, "failed", error=unstorable_problem(job_id, type(e).__name__))
@@ -240,6 +233,9 @@ class LocalExecutor(Executor):
             with self._unwritten_lock:
                 self._unwritten.append((job_id, status, kw, _attempt + 1))
             return False
+        if finished and self.notifier is not None:
+            self.notifier.notify([job_id])
+        return finished
 
     def _retry_unwritten(self) -> None:
         with self._unwritten_lock:
@@ -259,13 +255,12 @@ class LocalExecutor(Executor):
         while (batch := self._next_answers()) is not None:
             outcomes = [Outcome(job_id, status, **outcome) for job_id, status, outcome in batch]
             try:
-                done = self.store.finish_jobs(outcomes, worker_id=self.worker_id)
-            except Exception:  # noqa: BLE001 - one at a time then: a result the store refuses fails only its job
+                done = write_outcomes(self.store, outcomes, worker_id=self.worker_id)
+            except Exception:  # noqa: BLE001 - the store is unavailable: each is retried by the dispatcher
                 done = [self._write_one(*answer) for answer in batch]
             else:
-                for o, finished in zip(outcomes, done):
-                    if finished and self.notifier is not None:
-                        self.notifier.notify(o.job_id)
+                if self.notifier is not None:
+                    self.notifier.notify([o.job_id for o, finished in zip(outcomes, done) if finished])
             for o, finished in zip(outcomes, done):
                 log.info("job %s %s", o.job_id, o.status if finished else f"{o.status} after cancel: outcome discarded")
             if self._writer_stopping:

@@ -9,6 +9,7 @@ result does not depend on the executor that ran it.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 import secrets
 import signal
@@ -18,9 +19,11 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..problems import TYPE_BASE, field_error, problem_document
-from ..store.base import Claim
+from ..store.base import Claim, Outcome
 
 DEFAULT_JOB_FUNCTION = "app.domain.jobs:run_job_stored"
+
+log = logging.getLogger("app.executor")
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,35 @@ def is_data_error(e: BaseException) -> bool:
     if isinstance(e, (TypeError, ValueError, DataError)):
         return True
     return isinstance(e, StatementError) and isinstance(e.orig, (TypeError, ValueError))
+
+
+def write_outcomes(store: Any, outcomes: list[Outcome], *, worker_id: str,
+                   attempt: Callable[[Callable[[], Any]], Any] = lambda call: call()) -> list[bool]:
+    """Complete finished jobs as the lease holder, the writers' one way (local and Celery):
+    ``store.finish_jobs`` of them all in one transaction; when the store refuses that for its
+    data (a result it cannot hold, :func:`is_data_error`), one by one (:func:`write_outcome`),
+    so that such a result fails only its own job. ``attempt(call)`` makes each store call
+    (e.g. retried through a short outage); any other error is raised. Whether each outcome is
+    the job's now, as ``finish_jobs`` answers."""
+    try:
+        return attempt(lambda: store.finish_jobs(outcomes, worker_id=worker_id))
+    except Exception as e:  # noqa: BLE001
+        if not is_data_error(e):
+            raise
+    return [write_outcome(store, o, worker_id=worker_id, attempt=attempt) for o in outcomes]
+
+
+def write_outcome(store: Any, outcome: Outcome, *, worker_id: str,
+                  attempt: Callable[[Callable[[], Any]], Any] = lambda call: call()) -> bool:
+    """Complete one job as the lease holder; a result the store cannot hold fails the job instead."""
+    try:
+        return attempt(lambda: store.finish_jobs([outcome], worker_id=worker_id)[0])
+    except Exception as e:  # noqa: BLE001
+        if outcome.status != "succeeded" or not is_data_error(e):
+            raise
+        log.error("job %s: result not storable (%s); failing it", outcome.job_id, type(e).__name__)
+        failed = Outcome(outcome.job_id, "failed", error=unstorable_problem(outcome.job_id, type(e).__name__))
+        return attempt(lambda: store.finish_jobs([failed], worker_id=worker_id)[0])
 
 
 def with_instance(outcome: dict[str, Any], job_id: str) -> dict[str, Any]:

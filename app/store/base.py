@@ -246,6 +246,12 @@ class JobStore(ABC):
     def get_webhook(self, target: str) -> dict[str, Any] | None:
         """{"url", "state", "attempts"} or None."""
 
+    @abstractmethod
+    def pending_webhooks(self, job_ids: list[str]) -> list[dict[str, Any]]:
+        """The jobs of ``job_ids`` with a webhook still pending, theirs or their batch's, in one
+        query: ``{"id", "status", "batch_id", "error", "job_hook", "batch_hook"}`` (the hooks
+        as booleans: pending or not); jobs with neither are left out."""
+
     # batches
     @abstractmethod
     def get_batch(self, batch_id: str, owner: str | None = None) -> dict[str, Any] | None:

@@ -35,6 +35,7 @@ from sqlalchemy import (
     func,
     insert,
     inspect,
+    literal,
     or_,
     select,
     text,
@@ -694,6 +695,23 @@ class SqlStore(JobStore):
         with self.engine.connect() as c:
             r = c.execute(select(webhooks_t).where(webhooks_t.c.target == target)).first()
         return None if r is None else {"url": r.url, "state": r.state, "attempts": r.attempts}
+
+    def pending_webhooks(self, job_ids: list[str]) -> list[dict[str, Any]]:
+        job_hook, batch_hook = webhooks_t.alias("job_hook"), webhooks_t.alias("batch_hook")
+        out = []
+        with self.engine.connect() as c:
+            for chunk in range(0, len(job_ids), _IN_CHUNK):
+                q = (select(jobs_t.c.id, jobs_t.c.status, jobs_t.c.batch_id, jobs_t.c.error,
+                            (job_hook.c.state == "pending").label("job_hook"),
+                            (batch_hook.c.state == "pending").label("batch_hook"))
+                     .select_from(jobs_t
+                                  .outerjoin(job_hook, job_hook.c.target == literal("job:") + jobs_t.c.id)
+                                  .outerjoin(batch_hook, batch_hook.c.target == literal("batch:") + jobs_t.c.batch_id))
+                     .where(jobs_t.c.id.in_(job_ids[chunk:chunk + _IN_CHUNK]),
+                            or_(job_hook.c.state == "pending", batch_hook.c.state == "pending")))
+                out.extend({**r._mapping, "job_hook": bool(r.job_hook), "batch_hook": bool(r.batch_hook)}
+                           for r in c.execute(q))
+        return out
 
     # ------------------------------------------------------------------ batches
     def get_batch(self, batch_id: str, owner: str | None = None) -> dict[str, Any] | None:
