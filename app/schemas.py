@@ -418,7 +418,9 @@ class DailyMean(BaseModel):
     std: float | None
     track: Track
     smoothed_value: float | None = Field(
-        default=None, description="the daily mean over the whole series given all of it (fixed-interval smoother), Cel")
+        default=None, description="the daily mean over the whole series given all of it (fixed-interval smoother), "
+                                  "Cel; over one local day of a constant mean the last filtered value, which the "
+                                  "smoother's average equals in exact arithmetic (to about 1e-13 C)")
     smoothed_std: float | None = Field(default=None, description="its standard deviation, Cel")
     smoothed_track: Track | None = Field(
         default=None, description="per sample: the smoothed daily mean and its std (varies with a drifting mean)")

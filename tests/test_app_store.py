@@ -567,3 +567,20 @@ def test_the_webhooks_of_finished_jobs_are_found_in_one_query_and_sent_once(app_
     sent.clear()
     notify.notify_finished(app_store, settings, ids)  # claimed already: sent once
     assert sent == []
+
+
+def test_results_and_series_of_a_page_are_read_in_one_query_each_and_only_the_owners(app_store):
+    from app.store.tenant import TenantStore
+
+    mine, theirs = TenantStore(app_store, "lab-a"), TenantStore(app_store, "lab-b")
+    s = app_store.create_series([SERIES, {**SERIES, "subject_id": "S2"}], owner="lab-a")
+    c = app_store.create_config({"name": "c"}, owner="lab-a")
+    _, jobs = app_store.create_jobs([(s[0]["id"], c["id"]), (s[1]["id"], c["id"])], owner="lab-a")
+    ids = [j["id"] for j in jobs]
+    assert app_store.claim_jobs(ids, W1, 30.0) == ids
+    assert app_store.finish_jobs([Outcome(ids[0], "succeeded", {"a": 1}), Outcome(ids[1], "failed", error=PROBLEM)],
+                                 worker_id=W1) == [True, True]
+    assert mine.get_results(ids) == {ids[0]: {"a": 1}} and theirs.get_results(ids) == {}
+    series = mine.get_series_many([s[1]["id"], s[0]["id"], s[1]["id"]])
+    assert set(series) == {s[0]["id"], s[1]["id"]}
+    assert series[s[1]["id"]] == app_store.get_series(s[1]["id"]) and theirs.get_series_many([s[0]["id"]]) == {}

@@ -60,16 +60,17 @@ def result_arrays(series: dict[str, Any], config: dict[str, Any], summary: dict[
                                           tz=config.get("timezone")))
 
 
-def stored_result(store: Any, job: dict[str, Any], series: dict[str, Any] | None = None) -> dict[str, Any] | None:
+def stored_result(store: Any, job: dict[str, Any], series: dict[str, Any] | None = None,
+                  summary: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """The whole result document of a succeeded ``job`` from ``store`` (None without a result).
 
-    A summary stored without its arrays gets them from :func:`result_arrays`, on the job's
-    series (``series``, or read from ``store``) and config; a result stored with its arrays
+    A summary (``summary``, or read from ``store``) stored without its arrays gets them from
+    :func:`result_arrays`, on the job's series (``series``, or read) and config; a result stored with its arrays
     (before they were recomputed) is joined with them. ``store`` is the tenant's view
     (:class:`app.store.tenant.TenantStore`) in the routes: another tenant's job, series or
     config is not found there.
     """
-    summary = store.get_result(job["id"])
+    summary = summary if summary is not None else store.get_result(job["id"])
     if summary is None:
         return None
     if PER_SAMPLE not in summary:

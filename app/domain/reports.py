@@ -50,16 +50,19 @@ def batch_page(store: JobStore, batch_id: str, *, limit: int, cursor: str | None
     """One page of a batch's jobs as subjects: {"job_id", "status", "subject_id", "error", "row"
     (the summary row)} and, ``with_documents``, also "result" and "series" (for plots)."""
     jobs, next_cursor = store.list_jobs(batch_id=batch_id, limit=limit, cursor=cursor)
+    results = store.get_results([job["id"] for job in jobs if job["status"] == "succeeded"])  # one query a page
+    all_series = store.get_series_many([job["series_id"] for job in jobs])
     subjects = []
     for job in jobs:
-        result = store.get_result(job["id"]) if job["status"] == "succeeded" else None
-        series = store.get_series(job["series_id"]) or {}
+        result = results.get(job["id"])
+        series = all_series.get(job["series_id"]) or {}
         subject_id = series.get("subject_id")
         row = summary_row(job, result, subject_id)
         subject = {"job_id": job["id"], "status": job["status"], "subject_id": subject_id, "error": row["error"],
                    "row": row}
         if with_documents:  # the rows need the summary only; plots need the per-sample arrays too
-            subject.update(result=stored_result(store, job, series) if result is not None else None, series=series)
+            subject.update(result=stored_result(store, job, series, result) if result is not None else None,
+                           series=series)
         subjects.append(subject)
     return subjects, next_cursor
 

@@ -226,6 +226,14 @@ class JobStore(ABC):
         """The stored result summary (without the per-sample arrays)."""
 
     @abstractmethod
+    def get_results(self, job_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        """The stored result summaries of the jobs ``job_ids`` (of ``owner``) that have one, by job id, in one query."""
+
+    @abstractmethod
+    def get_series_many(self, series_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        """The series ``series_ids`` (of ``owner``) by id, as :meth:`get_series` gives each, in one query."""
+
+    @abstractmethod
     def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
         """The per-sample arrays of a result as float64 numpy arrays (NaN for missing)."""
 

@@ -668,6 +668,25 @@ class SqlStore(JobStore):
             r = c.execute(select(results_t.c.payload).where(results_t.c.job_id == job_id)).first()
         return None if r is None else r[0]
 
+    def get_results(self, job_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        with self.engine.connect() as c:
+            for chunk in range(0, len(job_ids), _IN_CHUNK):
+                q = (select(results_t.c.job_id, results_t.c.payload)
+                     .join(jobs_t, jobs_t.c.id == results_t.c.job_id)
+                     .where(results_t.c.job_id.in_(job_ids[chunk:chunk + _IN_CHUNK])))
+                out.update((r.job_id, r.payload) for r in c.execute(_owned(q, jobs_t, owner)))
+        return out
+
+    def get_series_many(self, series_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        ids = list(dict.fromkeys(series_ids))
+        out: dict[str, dict[str, Any]] = {}
+        with self.engine.connect() as c:
+            for chunk in range(0, len(ids), _IN_CHUNK):
+                q = _owned(select(series_t).where(series_t.c.id.in_(ids[chunk:chunk + _IN_CHUNK])), series_t, owner)
+                out.update((r.id, self._series(r)) for r in c.execute(q))
+        return out
+
     def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
         with self.engine.connect() as c:
             r = c.execute(select(result_arrays_t.c.data).where(result_arrays_t.c.job_id == job_id)).first()

@@ -62,6 +62,12 @@ class TenantStore:
             return None
         return self.store.get_result(job_id)
 
+    def get_results(self, job_ids: list[str]) -> dict[str, dict[str, Any]]:
+        return self.store.get_results(job_ids, owner=self.owner)
+
+    def get_series_many(self, series_ids: list[str]) -> dict[str, dict[str, Any]]:
+        return self.store.get_series_many(series_ids, owner=self.owner)
+
     def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
         if self.get_job(job_id) is None:
             return None
