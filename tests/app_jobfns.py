@@ -25,7 +25,7 @@ def dispatch(series, config):
 
 
 def poison_or_run(series, config):
-    """The real job function, except two kinds of subject the scale-out tests plant.
+    """The real job function (``run_job_stored``), except two kinds of subject the scale-out tests plant.
 
     A worker runs it only when started with the hidden ``--job-function`` option: nothing a
     client sends can make a production worker crash or stall.
@@ -37,6 +37,6 @@ def poison_or_run(series, config):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # Python-level sleeps: a cancel can interrupt it
             time.sleep(0.05)
-    from app.domain.jobs import run_job
+    from app.domain.jobs import run_job_stored
 
-    return run_job(series, config)
+    return run_job_stored(series, config)

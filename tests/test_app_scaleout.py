@@ -334,7 +334,7 @@ def test_kill_a_worker_and_an_api_replica_mid_batch(fault_cluster):
     b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240 + n)
     assert b["counts"]["succeeded"] == n, b
     counts = _counts_in_store(fault_cluster, batch["job_ids"])
-    assert counts == {"succeeded": n, "results": n, "arrays": n}, counts
+    assert counts == {"succeeded": n, "results": n, "arrays": 0}, counts
 
 
 def test_restart_the_broker_mid_batch(fault_cluster):
@@ -348,4 +348,4 @@ def test_restart_the_broker_mid_batch(fault_cluster):
     b = _wait_done(fault_cluster, batch["id"], api=1, timeout=240 + n)
     assert b["counts"]["succeeded"] == n, b
     counts = _counts_in_store(fault_cluster, batch["job_ids"])
-    assert counts == {"succeeded": n, "results": n, "arrays": n}, counts
+    assert counts == {"succeeded": n, "results": n, "arrays": 0}, counts
