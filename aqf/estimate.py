@@ -249,8 +249,8 @@ def estimate_summary(
         smoothed_mean, smoothed_std, days = float(mean[-1]), float(mean_std[-1]), None
     else:
         smoothed = _smoothed_fields(problem, system, run, start, tau, tz)
-        smoothed_mean, smoothed_std = smoothed["smoothed_daily_mean_overall"], smoothed["smoothed_daily_mean_overall_std"]
-        days = smoothed["days"]
+        smoothed_mean = smoothed["smoothed_daily_mean_overall"]
+        smoothed_std, days = smoothed["smoothed_daily_mean_overall_std"], smoothed["days"]
     return EstimateSummary(
         daily_mean_final=float(mean[-1]), daily_mean_final_std=float(mean_std[-1]), amplitude=amplitude,
         acrophase_minutes=acrophase, acrophase_clock=clock, whiteness=ljung_box(std_innov),
