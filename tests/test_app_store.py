@@ -102,6 +102,36 @@ def test_job_lifecycle(app_store):
     assert app_store.get_result_arrays("missing") is None
 
 
+def test_a_stored_summary_reads_back_with_its_arrays_recomputed_and_an_earlier_result_with_its_own(app_store):
+    """A result stored as the workers store it (the summary with theta; no arrays) reads back
+    as the document, theta back to its bits through the store's JSON (JSONB on PostgreSQL),
+    so the recomputed arrays are the job's; a result stored with its arrays (the form before)
+    reads back with them, in the same store."""
+    from app_helpers import assert_same_document, series_json, simulated
+
+    from app.domain.configs import parse_config_json
+    from app.domain.ingest import parse_series_json
+    from app.domain.jobs import run_job, run_job_stored, stored_result
+    from app.domain.results import split_result
+
+    config = parse_config_json({})
+    values = simulated(seed=71)
+    values[5:9] = [None] * 4
+    payload = parse_series_json(series_json(values), tolerance=0.1)
+    s = app_store.create_series([payload, payload])
+    c = app_store.create_config(config)
+    _, jobs = app_store.create_jobs([(s[0]["id"], c["id"]), (s[1]["id"], c["id"])])
+    doc = run_job(payload, config)
+    now, before = run_job_stored(payload, config), split_result(doc, payload)
+    for job, (summary, arrays) in zip(jobs, (now, before)):
+        assert _claim(app_store, job["id"])
+        assert app_store.finish_job(job["id"], "succeeded", worker_id=W1, result=summary, arrays=arrays)
+    assert app_store.get_result_arrays(jobs[0]["id"]) is None
+    assert app_store.get_result(jobs[0]["id"])["per_sample"]["theta"] == now.summary["per_sample"]["theta"]
+    assert_same_document(stored_result(app_store, app_store.get_job(jobs[0]["id"])), doc)
+    assert stored_result(app_store, app_store.get_job(jobs[1]["id"])) == doc
+
+
 def test_erasure_takes_the_result_arrays_and_tenants_see_only_their_own(app_store):
     from sqlalchemy import func, select
 
@@ -496,3 +526,61 @@ def test_rows_written_by_copy_or_executemany_are_those_of_sqlalchemys_insert(app
     (s1, j1), (s2, j2) = ids["by_insert"], ids["by_writer"]
     assert as_text(series_t, s1) == as_text(series_t, s2)
     assert as_text(jobs_t, j1)[:2] + as_text(jobs_t, j1)[3:] == as_text(jobs_t, j2)[:2] + as_text(jobs_t, j2)[3:]
+
+
+def test_the_webhooks_of_finished_jobs_are_found_in_one_query_and_sent_once(app_store, monkeypatch):
+    """notify_finished asks the store once for a lot of finished jobs (pending_webhooks: one
+    SELECT for jobs without any callback); only a job with its own callback is claimed and
+    sent, a batch's callback once, when its last job has finished; a second notice sends nothing."""
+    from sqlalchemy import event
+
+    import app.domain.notify as notify
+    from app.settings import Settings
+
+    s = app_store.create_series([SERIES])[0]
+    c = app_store.create_config({"name": "c"})
+    batch_id, in_batch = app_store.create_jobs([(s["id"], c["id"])] * 3, batch=True)
+    _, singles = app_store.create_jobs([(s["id"], c["id"])] * 2)
+    app_store.set_webhook(f"job:{singles[0]['id']}", "https://receiver.example/job")
+    app_store.set_webhook(f"batch:{batch_id}", "https://receiver.example/batch")
+    ids = [j["id"] for j in in_batch + singles]
+    statements: list[str] = []
+    event.listen(app_store.engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+    sent: list[tuple[str, dict]] = []
+    monkeypatch.setattr(notify, "_send", lambda store, settings, target, url, payload: sent.append((target, payload)))
+    settings = Settings(webhook_secret="whsec_" + "A" * 32)
+    assert app_store.claim_jobs(ids, W1, 30.0) == ids
+    assert app_store.finish_jobs([Outcome(ids[0], "succeeded", {"a": 1})], worker_id=W1) == [True]
+    statements.clear()
+    notify.notify_finished(app_store, settings, [singles[1]["id"]])  # no callback of its own or of a batch
+    assert sent == [] and len(statements) == 1
+    notify.notify_finished(app_store, settings, [ids[0]])  # its batch not finished yet
+    assert sent == []
+    rows = {r["id"]: r for r in app_store.pending_webhooks(ids)}
+    assert set(rows) == set(ids[:4]) and rows[singles[0]["id"]]["job_hook"] and not rows[ids[0]]["job_hook"]
+    assert all(rows[j]["batch_hook"] for j in ids[:3]) and rows[singles[0]["id"]]["batch_id"] is None
+    assert app_store.finish_jobs([Outcome(j, "succeeded", {"a": 1}) for j in ids[1:]], worker_id=W1) == [True] * 4
+    notify.notify_finished(app_store, settings, ids[1:])
+    assert sorted(target for target, _ in sent) == sorted([f"job:{singles[0]['id']}", f"batch:{batch_id}"])
+    batch_payload = next(p for t, p in sent if t.startswith("batch:"))
+    assert batch_payload["data"]["counts"]["succeeded"] == 3
+    sent.clear()
+    notify.notify_finished(app_store, settings, ids)  # claimed already: sent once
+    assert sent == []
+
+
+def test_results_and_series_of_a_page_are_read_in_one_query_each_and_only_the_owners(app_store):
+    from app.store.tenant import TenantStore
+
+    mine, theirs = TenantStore(app_store, "lab-a"), TenantStore(app_store, "lab-b")
+    s = app_store.create_series([SERIES, {**SERIES, "subject_id": "S2"}], owner="lab-a")
+    c = app_store.create_config({"name": "c"}, owner="lab-a")
+    _, jobs = app_store.create_jobs([(s[0]["id"], c["id"]), (s[1]["id"], c["id"])], owner="lab-a")
+    ids = [j["id"] for j in jobs]
+    assert app_store.claim_jobs(ids, W1, 30.0) == ids
+    assert app_store.finish_jobs([Outcome(ids[0], "succeeded", {"a": 1}), Outcome(ids[1], "failed", error=PROBLEM)],
+                                 worker_id=W1) == [True, True]
+    assert mine.get_results(ids) == {ids[0]: {"a": 1}} and theirs.get_results(ids) == {}
+    series = mine.get_series_many([s[1]["id"], s[0]["id"], s[1]["id"]])
+    assert set(series) == {s[0]["id"], s[1]["id"]}
+    assert series[s[1]["id"]] == app_store.get_series(s[1]["id"]) and theirs.get_series_many([s[0]["id"]]) == {}

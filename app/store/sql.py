@@ -35,6 +35,7 @@ from sqlalchemy import (
     func,
     insert,
     inspect,
+    literal,
     or_,
     select,
     text,
@@ -667,6 +668,25 @@ class SqlStore(JobStore):
             r = c.execute(select(results_t.c.payload).where(results_t.c.job_id == job_id)).first()
         return None if r is None else r[0]
 
+    def get_results(self, job_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        with self.engine.connect() as c:
+            for chunk in range(0, len(job_ids), _IN_CHUNK):
+                q = (select(results_t.c.job_id, results_t.c.payload)
+                     .join(jobs_t, jobs_t.c.id == results_t.c.job_id)
+                     .where(results_t.c.job_id.in_(job_ids[chunk:chunk + _IN_CHUNK])))
+                out.update((r.job_id, r.payload) for r in c.execute(_owned(q, jobs_t, owner)))
+        return out
+
+    def get_series_many(self, series_ids: list[str], owner: str | None = None) -> dict[str, dict[str, Any]]:
+        ids = list(dict.fromkeys(series_ids))
+        out: dict[str, dict[str, Any]] = {}
+        with self.engine.connect() as c:
+            for chunk in range(0, len(ids), _IN_CHUNK):
+                q = _owned(select(series_t).where(series_t.c.id.in_(ids[chunk:chunk + _IN_CHUNK])), series_t, owner)
+                out.update((r.id, self._series(r)) for r in c.execute(q))
+        return out
+
     def get_result_arrays(self, job_id: str) -> dict[str, Any] | None:
         with self.engine.connect() as c:
             r = c.execute(select(result_arrays_t.c.data).where(result_arrays_t.c.job_id == job_id)).first()
@@ -694,6 +714,23 @@ class SqlStore(JobStore):
         with self.engine.connect() as c:
             r = c.execute(select(webhooks_t).where(webhooks_t.c.target == target)).first()
         return None if r is None else {"url": r.url, "state": r.state, "attempts": r.attempts}
+
+    def pending_webhooks(self, job_ids: list[str]) -> list[dict[str, Any]]:
+        job_hook, batch_hook = webhooks_t.alias("job_hook"), webhooks_t.alias("batch_hook")
+        out = []
+        with self.engine.connect() as c:
+            for chunk in range(0, len(job_ids), _IN_CHUNK):
+                q = (select(jobs_t.c.id, jobs_t.c.status, jobs_t.c.batch_id, jobs_t.c.error,
+                            (job_hook.c.state == "pending").label("job_hook"),
+                            (batch_hook.c.state == "pending").label("batch_hook"))
+                     .select_from(jobs_t
+                                  .outerjoin(job_hook, job_hook.c.target == literal("job:") + jobs_t.c.id)
+                                  .outerjoin(batch_hook, batch_hook.c.target == literal("batch:") + jobs_t.c.batch_id))
+                     .where(jobs_t.c.id.in_(job_ids[chunk:chunk + _IN_CHUNK]),
+                            or_(job_hook.c.state == "pending", batch_hook.c.state == "pending")))
+                out.extend({**r._mapping, "job_hook": bool(r.job_hook), "batch_hook": bool(r.batch_hook)}
+                           for r in c.execute(q))
+        return out
 
     # ------------------------------------------------------------------ batches
     def get_batch(self, batch_id: str, owner: str | None = None) -> dict[str, Any] | None:
