@@ -209,6 +209,9 @@ class Drcm:
     def check_domain(self, theta: np.ndarray, field: str = "theta") -> None:
         from ..lqg import check_theta
 
+        if not self.drift:  # the base's parameters only: its checks are all of them
+            self.base.check_domain(theta, field)
+            return
         theta = check_theta(theta, len(self.param_names), field)
         self.base.check_domain(theta[: self._p_base], field)
         if self.drift and not theta[-1] >= 0:
