@@ -37,6 +37,7 @@ fully missing); the caller sends any other series one by one.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,7 +47,7 @@ from numba import njit
 
 from ._vector import WIDTH, vload, vsplat, vstore, vwhere_finite, vwhere_number, vwhere_positive
 
-__all__ = ["lockstep_values", "VALUE_RTOL", "OBJECTIVES"]
+__all__ = ["lockstep_values", "lockstep_full", "FullLanes", "VALUE_RTOL", "OBJECTIVES"]
 
 #: A lockstep value against the one-by-one value of the same lane: the filter is equal bit
 #: for bit, the final sums over ~300 samples run in another order (a few ulps each).
@@ -429,3 +430,282 @@ def lockstep_values(systems, z_lanes: np.ndarray, rows, *, objective: str, burn_
     kernel(OBJECTIVES[objective], *mats, np.ascontiguousarray(z_lanes, dtype=np.float64), rows_j, rows_k,
            int(burn_in), float(weight), W, values)  # fmt: skip
     return values, W
+
+
+# ---------------------------------------------------------------------------------------
+# Full passes: the value with its sensitivities, what aqf.objective.Objective.evaluate needs
+# ---------------------------------------------------------------------------------------
+#: A full lane's status beyond the kernel's (aqf._kernels): W*'s rows dependent at theta
+#: (the staircase of aqf.observability.check_observable), or no AQF window component present.
+_UNOBSERVABLE = 5
+_NO_WINDOW = 6
+
+
+class FullLanes(NamedTuple):
+    """What :func:`lockstep_full` computes for L lanes (p parameters, N samples, T windows,
+    nr rows of W*); lane l is index l of every array. For the MLE the window arrays have
+    T = 0."""
+
+    status: np.ndarray
+    """(L,) 0 where the lane's pass is complete, else why not (a kernel status of
+    :mod:`aqf._kernels`, :data:`_UNOBSERVABLE`, :data:`_NO_WINDOW`)."""
+    value: np.ndarray
+    """(L,) the AQF J = |f|^2 / 2 (eq. 17, the condition's entry included), or minus the
+    log-likelihood per measured sample."""
+    grad: np.ndarray
+    """(L, p) its gradient in theta: J^T f, or minus the score per measured sample."""
+    info: np.ndarray
+    """(L, p, p) MLE: the expected information per measured sample."""
+    n_obs: np.ndarray
+    """(L,) measured samples."""
+    n_windows: np.ndarray
+    """(L,) AQF: N' = components present / nr."""
+    n_f: np.ndarray
+    """(L,) AQF: the length of f (the components present, plus the condition's entry)."""
+    condition: np.ndarray
+    """(L,) AQF with the condition: c = log mean(r^2 / B)."""
+    condition_grad: np.ndarray
+    """(L, p) its gradient dc/dtheta."""
+    condition_terms: np.ndarray
+    """(L, N) r^2 / (B mean) - 1 per sample, NaN where missing."""
+    g: np.ndarray
+    """(L, N + 1, 4) the filter's predictions (``UDFilterRun.g``) and dg (L, p, N + 1, 4)."""
+    dg: np.ndarray
+    b: np.ndarray
+    """(L, N, 1) the whitened innovations, D_B, db, dD_B as ``UDFilterRun`` holds them."""
+    D_B: np.ndarray
+    db: np.ndarray
+    dD_B: np.ndarray
+    innovations: np.ndarray
+    """(L, N, 1) b sqrt(D_B), NaN where missing."""
+    eps: np.ndarray
+    """(L, T, nr) the window residuals (eq. 15), deps (L, p, T, nr) their derivatives (eq. 21)."""
+    deps: np.ndarray
+    f: np.ndarray
+    """(L, T nr + 1): the first n_f entries the residual vector with 0.5 |f|^2 = J."""
+    jac: np.ndarray
+    """(L, T nr + 1, p): the first n_f rows df/dtheta."""
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _condition_lane(b, D_B, db, dD_B, grad, terms):
+    """c = log mean(D_B b^2) over the measured samples, dc/dtheta into grad and the
+    per-sample terms D_B b^2 / mean - 1 (aqf.functional.innovation_condition, its
+    operations, the means summed in sample order)."""
+    N = b.shape[0]
+    P = grad.shape[0]
+    n = 0
+    ratio = 0.0
+    for i in range(P):
+        grad[i] = 0.0
+    for t in range(N):
+        bb = b[t, 0]
+        if math.isfinite(bb):
+            D = D_B[t, 0]
+            n += 1
+            ratio += D * (bb * bb)
+            for i in range(P):
+                grad[i] += dD_B[i, t, 0] * bb * bb + 2.0 * D * bb * db[i, t, 0]
+    mean = ratio / n
+    for i in range(P):
+        grad[i] = grad[i] / n / mean
+    for t in range(N):
+        terms[t] = D_B[t, 0] * (b[t, 0] * b[t, 0]) / mean - 1.0
+    return math.log(mean)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _least_squares_lane(eps, deps, n_windows, f, jac):
+    """f = eps / sqrt(N') and df/dtheta = deps / sqrt(N') over the present components, t
+    then r (aqf.functional.AqfResiduals.least_squares); returns their number."""
+    T, nr = eps.shape
+    P = deps.shape[0]
+    scale = 1.0 / math.sqrt(n_windows)
+    k = 0
+    for t in range(T):
+        for r in range(nr):
+            e = eps[t, r]
+            if math.isfinite(e):
+                f[k] = e * scale
+                for i in range(P):
+                    jac[k, i] = deps[i, t, r] * scale
+                k += 1
+    return k
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _half_square_lane(f, jac, n_f, grad):
+    """0.5 |f|^2 and J^T f into grad, summed in the order of f."""
+    P = grad.shape[0]
+    ss = 0.0
+    for i in range(P):
+        grad[i] = 0.0
+    for k in range(n_f):
+        ss += f[k] * f[k]
+        for i in range(P):
+            grad[i] += jac[k, i] * f[k]
+    return 0.5 * ss
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _likelihood_lane(b, D_B, db, dD_B, grad, info, a, c):
+    """Minus the log-likelihood per measured sample, its gradient into grad and the
+    expected information per sample into info (aqf.functional.loglikelihood_from_run,
+    aqf.covariance.fisher_information: their terms, summed in sample order); returns
+    (value, n_obs)."""
+    N = b.shape[0]
+    P = grad.shape[0]
+    n = 0
+    ll = 0.0
+    for i in range(P):
+        grad[i] = 0.0
+        for j in range(P):
+            info[i, j] = 0.0
+    half = np.zeros((P, P))
+    for t in range(N):
+        bb = b[t, 0]
+        if not math.isfinite(bb):
+            continue
+        D = D_B[t, 0]
+        n += 1
+        ll += _LOG_2PI + math.log(D) + D * bb * bb
+        root = math.sqrt(D)
+        for i in range(P):
+            dD = dD_B[i, t, 0]
+            dbi = db[i, t, 0]
+            grad[i] += dD / D + 2.0 * D * bb * dbi + bb * bb * dD
+            a[i] = dD / D
+            c[i] = (dD * bb + D * dbi) / root
+        for i in range(P):
+            for j in range(P):
+                half[i, j] += a[i] * a[j]
+                info[i, j] += c[i] * c[j]
+    for i in range(P):
+        grad[i] = -(-0.5 * grad[i]) / n
+        for j in range(P):
+            info[i, j] = (0.5 * half[i, j] + info[i, j]) / n
+    return -(-0.5 * ll) / n, n
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _aqf_lane(objective, z, rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi, dH, l, out, W, dW, basis, last):
+    """The AQF of lane l from its filter pass: W* (eq. 7) after the staircase test of its
+    rows, dW*/dtheta, the window residuals and their derivatives (the kernels of
+    aqf._kernels.window_residuals), f and df/dtheta, for objective 1 the condition's
+    entry, then J and its gradient. Returns the lane's status."""
+    (status, value, grad, info, n_obs, n_windows, n_f, cond, cond_grad, terms,
+     g, dg, b, D_B, db, dD_B, innov, eps, deps, f, jac) = out  # fmt: skip
+    nr = rows_j.shape[0]
+    dependent, _ = _kernels._staircase(Phi, H, rows_j, rows_k, rtol, basis, last)
+    if dependent >= 0:
+        return _UNOBSERVABLE
+    _window_matrix(Phi, H, rows_j, rows_k, W)
+    _kernels._observability_derivative(Phi, W, dPhi, dH, rows_j, rows_k, dW)
+    present = _kernels._window_residuals(z, rows_j, rows_k, g[l], dg[l], W, dW, burn_in, eps[l], deps[l])
+    if present == 0:
+        return _NO_WINDOW
+    n_windows[l] = present / nr
+    k = _least_squares_lane(eps[l], deps[l], n_windows[l], f[l], jac[l])
+    if objective == 1:
+        cval = _condition_lane(b[l], D_B[l], db[l], dD_B[l], cond_grad[l], terms[l])
+        cond[l] = cval
+        f[l, k] = weight * cval
+        for i in range(dPhi.shape[0]):
+            jac[l, k, i] = weight * cond_grad[l, i]
+        k += 1
+    n_f[l] = k
+    value[l] = _half_square_lane(f[l], jac[l], k, grad[l])
+    return _kernels._OK
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _full_lanes(P, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out):
+    """Every lane's full pass: aqf._kernels._filter_core with P sensitivities (the very code
+    of ud_filter_fast: g, dg, b, D_B, db, dD_B are its bits), the innovations, then the
+    AQF (:func:`_aqf_lane`) or the likelihood (:func:`_likelihood_lane`). P is an argument
+    so that each wrapper gets its constant-size copy."""
+    (status, value, grad, info, n_obs, n_windows, n_f, cond, cond_grad, terms,
+     g, dg, b, D_B, db, dD_B, innov, eps, deps, f, jac) = out  # fmt: skip
+    L, N = z.shape[0], z.shape[1]
+    nr = rows_j.shape[0]
+    U_P = np.empty((N + 1, 4, 4))
+    D_P = np.empty((N + 1, 4))
+    U_B = np.empty((N, 1, 1))
+    W = np.empty((nr, 4))
+    dW = np.empty((P, nr, 4))
+    basis = np.empty((nr, 4))
+    last = np.empty((1, 4))
+    a = np.empty(P)
+    c = np.empty(P)
+    for l in range(L):
+        _, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _kernels._unpack_system(packed[l])
+        st = _filter_core(
+            4, 1, 1, P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+            z[l], g[l], U_P, D_P, b[l], D_B[l], U_B, dg[l], db[l], dD_B[l],
+        )  # fmt: skip
+        if st == _kernels._OK:
+            for t in range(N):
+                innov[l, t, 0] = b[l, t, 0] * math.sqrt(D_B[l, t, 0])
+            if objective == 2:
+                value[l], n_obs[l] = _likelihood_lane(b[l], D_B[l], db[l], dD_B[l], grad[l], info[l], a, c)
+            else:
+                n = 0
+                for t in range(N):
+                    if math.isfinite(b[l, t, 0]):
+                        n += 1
+                n_obs[l] = n
+                st = _aqf_lane(objective, z[l], rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi, dH, l, out,
+                               W, dW, basis, last)  # fmt: skip
+        status[l] = st
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _full_lanes_2(objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out):
+    """Two parameters (the 4dDRCM with R known)."""
+    _full_lanes(2, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _full_lanes_3(objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out):
+    """Three parameters (the 4dDRCM with R estimated)."""
+    _full_lanes(3, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out)
+
+
+def lockstep_full(packed: np.ndarray, z_lanes: np.ndarray, rows, *, objective: str, burn_in: int = 0,
+                  weight: float = 1.0, rtol: float) -> FullLanes:  # fmt: skip
+    """The full pass (value and sensitivities) of every lane in one compiled call.
+
+    Parameters
+    ----------
+    packed : (L, k) :func:`aqf._kernels.pack_system` of each lane's S(theta), a 4dDRCM size
+        (n = 4, m = q = 1) with p = 2 or 3 parameters.
+    z_lanes : (L, N, 1) the series of each lane, NaN where missing.
+    rows : the (j, k) rows of W* (``ObservabilityStructure.rows``).
+    objective : a key of :data:`OBJECTIVES`.
+    burn_in : AQF windows left out at the start.
+    weight : the weight of the innovation-variance condition.
+    rtol : the staircase's threshold for a dependent row of W* (aqf.observability).
+
+    Returns
+    -------
+    :class:`FullLanes`; a lane whose status is not 0 holds nothing to read.
+    """
+    L, N = z_lanes.shape[0], z_lanes.shape[1]
+    p = (packed.shape[1] - _kernels._SYSTEM_SIZE) // _kernels._SYSTEM_SIZE
+    rows_j, rows_k, s = _kernels._rows_arrays(rows)
+    nr = rows_j.shape[0]
+    T = 0 if objective == "mle" else N - s + 1
+    nan = np.nan
+    out = FullLanes(
+        np.zeros(L, dtype=np.int64), np.full(L, nan), np.zeros((L, p)), np.zeros((L, p, p)),
+        np.zeros(L, dtype=np.int64), np.full(L, nan), np.zeros(L, dtype=np.int64), np.full(L, nan),
+        np.zeros((L, p)), np.full((L, N), nan), np.empty((L, N + 1, 4)), np.empty((L, p, N + 1, 4)),
+        np.empty((L, N, 1)), np.empty((L, N, 1)), np.empty((L, p, N, 1)), np.empty((L, p, N, 1)),
+        np.empty((L, N, 1)), np.empty((L, T, nr)), np.empty((L, p, T, nr)), np.empty((L, T * nr + 1)),
+        np.empty((L, T * nr + 1, p)),
+    )  # fmt: skip
+    kernel = _full_lanes_2 if p == 2 else _full_lanes_3
+    kernel(OBJECTIVES[objective], np.ascontiguousarray(packed, dtype=np.float64),
+           np.ascontiguousarray(z_lanes, dtype=np.float64), rows_j, rows_k, int(burn_in), float(weight),
+           float(rtol), tuple(out))  # fmt: skip
+    return out

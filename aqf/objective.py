@@ -16,7 +16,7 @@ The chain rule dJ/du = theta * dJ/dtheta keeps the Algorithm-2 gradient exact in
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -26,6 +26,7 @@ from .backend import uses_reference
 from .covariance import fisher_information
 from .functional import (
     CONDITION_WEIGHT,
+    _system_at,
     AqfResiduals,
     InnovationCondition,
     Problem,
@@ -36,9 +37,10 @@ from .functional import (
     residuals_from_run,
     run_filter,
 )
-from .observability import check_observable
+from .observability import _RANK_RTOL, check_observable
+from .udfilter import UDFilterRun
 
-__all__ = ["Evaluation", "Objective"]
+__all__ = ["Evaluation", "Objective", "evaluate_many"]
 
 
 class Evaluation(NamedTuple):
@@ -95,6 +97,8 @@ class Objective:
         self._last_run = None
         self._last_condition: InnovationCondition | None = None
         self._last_jac_u: np.ndarray | None = None
+        self._prepared: tuple[bytes, tuple | None] | None = None
+        """(theta's bytes, its pass) that :func:`evaluate_many` made for the next :meth:`evaluate`."""
 
     # -- passes ------------------------------------------------------------------------
     @property
@@ -179,7 +183,19 @@ class Objective:
         return self._last_condition
 
     def _full_pass(self, theta: np.ndarray):
-        """The :class:`Evaluation` at theta and the filter run it came from."""
+        """The :class:`Evaluation` at theta and the filter run it came from: the pass that
+        :func:`evaluate_many` prepared for this theta, else one lane of the compiled full
+        pass (:func:`aqf._lockstep.lockstep_full`), else (other sizes, the numpy reference,
+        a failed lane, which raises its error here) :meth:`_full_pass_one_by_one`."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and prepared[0] == theta.tobytes():
+            lane = prepared[1]
+        else:
+            lane = _lane_passes([self], [theta])[0]
+        return self._full_pass_one_by_one(theta) if lane is None else lane
+
+    def _full_pass_one_by_one(self, theta: np.ndarray):
+        """:meth:`_full_pass` by the filter kernel, the window kernel and numpy around them."""
         system, run = run_filter(self.problem, theta, sensitivities=True)
         innovations = run.b * np.sqrt(run.d_B)
         if self.method == "aqf":
@@ -199,6 +215,15 @@ class Objective:
             theta, -ll.value / n, -ll.gradient / n, None, None, None, fisher_information(run) / n, n, None, innovations
         )
         return ev, run
+
+    def _lane_kind(self, packed: np.ndarray | None) -> tuple | None:
+        """What groups this objective's full pass with others in one compiled call (the
+        series length, p, the objective of :data:`aqf._lockstep.OBJECTIVES`, the rows of W*,
+        the burn-in), or None when the compiled full pass does not cover it."""
+        if packed is None or uses_reference() or self.method not in ("aqf", "mle"):
+            return None
+        kind = "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
+        return (self.problem.z.shape, packed.shape[0], kind, self.problem.structure.rows, self.burn_in)
 
     def loglikelihood_gradient(self, theta: np.ndarray) -> np.ndarray:
         """d log L / dtheta at theta exactly (not through u), one counted pass."""
@@ -249,3 +274,71 @@ class Objective:
             jac = self.jac_u(u)
             return jac.T @ jac
         return self.info_u(u)
+
+
+def evaluate_many(objectives: Sequence[Objective], U: Sequence[np.ndarray]) -> list[Evaluation]:
+    """``[objectives[i].evaluate(U[i]) for i ...]``, the full passes in compiled lanes.
+
+    Each objective ends in the state its own :meth:`Objective.evaluate` leaves (the pass
+    counted, the memo, the callback, the run that :meth:`Objective.condition` reads), and
+    each Evaluation is the one of that call bit for bit: the passes of the objectives the
+    compiled full pass covers (:meth:`Objective._lane_kind`) run as lanes of one call of
+    :func:`aqf._lockstep.lockstep_full` per kind, and ``evaluate`` of one objective runs
+    the same code with one lane; a lane's results never depend on the other lanes. The
+    others, and a lane that fails (which raises its error in the order of the loop),
+    take the one-by-one pass.
+    """
+    if len({id(o) for o in objectives}) < len(objectives):  # one objective twice: the loop's order matters
+        return [o.evaluate(u) for o, u in zip(objectives, U)]
+    todo = [i for i, (o, u) in enumerate(zip(objectives, U)) if o._last is None or o._key != np.asarray(u, dtype=float).tobytes()]
+    thetas = [np.exp(U[i]) for i in todo]
+    try:
+        for i, theta, lane in zip(todo, thetas, _lane_passes([objectives[i] for i in todo], thetas)):
+            objectives[i]._prepared = (theta.tobytes(), lane)
+        return [o.evaluate(u) for o, u in zip(objectives, U)]
+    finally:
+        for o in objectives:
+            o._prepared = None
+
+
+def _lane_passes(objectives: Sequence[Objective], thetas: Sequence[np.ndarray]) -> list[tuple | None]:
+    """Per objective, ``(Evaluation, run)`` of its full pass at theta from the compiled lanes,
+    or None where the one-by-one pass must run (not covered, outside the domain, a failed lane)."""
+    out: list[tuple | None] = [None] * len(objectives)
+    groups: dict[tuple, list[tuple[int, np.ndarray]]] = {}
+    for i, (o, theta) in enumerate(zip(objectives, thetas)):
+        try:
+            packed = _system_at(o.problem, theta).packed
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            continue  # the one-by-one pass raises the error
+        kind = o._lane_kind(packed)
+        if kind is not None:
+            groups.setdefault(kind, []).append((i, packed))
+    for (_, _, kind, rows, burn_in), members in groups.items():
+        lanes = _lockstep.lockstep_full(
+            np.stack([packed for _, packed in members]),
+            np.stack([objectives[i].problem.z for i, _ in members]),
+            rows, objective=kind, burn_in=burn_in, weight=CONDITION_WEIGHT, rtol=_RANK_RTOL,
+        )  # fmt: skip
+        for l, (i, _) in enumerate(members):
+            if lanes.status[l] == 0:
+                out[i] = _lane_evaluation(objectives[i], thetas[i], lanes, l)
+    return out
+
+
+def _lane_evaluation(objective: Objective, theta: np.ndarray, lanes: "_lockstep.FullLanes", l: int) -> tuple:
+    """(Evaluation, run) of lane l of a compiled full pass."""
+    run = UDFilterRun(lanes.g[l], None, None, lanes.b[l], lanes.D_B[l], None, lanes.dg[l], lanes.db[l], lanes.dD_B[l])
+    n_obs = int(lanes.n_obs[l])
+    if objective.method == "mle":
+        ev = Evaluation(theta, float(lanes.value[l]), lanes.grad[l], None, None, None, lanes.info[l], n_obs, None,
+                        lanes.innovations[l])  # fmt: skip
+        return ev, run
+    res = AqfResiduals(lanes.eps[l], lanes.deps[l], float(lanes.n_windows[l]))
+    k = int(lanes.n_f[l])
+    cond = None
+    if objective._with_condition:
+        cond = InnovationCondition(float(lanes.condition[l]), lanes.condition_grad[l], lanes.condition_terms[l])
+    ev = Evaluation(theta, float(lanes.value[l]), lanes.grad[l], res, lanes.f[l, :k], lanes.jac[l, :k], None, n_obs,
+                    cond, lanes.innovations[l])  # fmt: skip
+    return ev, run
