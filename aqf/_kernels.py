@@ -217,6 +217,65 @@ def _initial_estimate(n, x0bar, U, d, zhat):
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
+def _input_derivatives(n, m, q, p, Gamma, dGamma, dQ, dR, dx0bar, dPi0, U, d, U_Q, d_Q, U_R, d_R, zhat):
+    """Algorithm 2, steps 1-4: the derivatives of the UD factors of Pi0, Q, R, whether Q or
+    R depends on each parameter (their blocks of dA and dD_w vanish otherwise), of the
+    constant blocks GUQ = Gamma U_Q, URD = U_R D_R and of zhat0 = (U D)^-1 x0bar:
+    (dU, dd, dd_Q, dU_R, dd_R, has_dQ, has_dR, dGUQ, dURD, dzhat), p >= 1 rows each."""
+    pmax = max(p, 1)
+    dU = np.zeros((pmax, n, n))
+    dd = np.zeros((pmax, n))
+    dU_Q = np.zeros((pmax, q, q))
+    dd_Q = np.zeros((pmax, q))
+    dU_R = np.zeros((pmax, m, m))
+    dd_R = np.zeros((pmax, m))
+    wn = np.empty((n, n))
+    wq = np.empty((q, q))
+    wm = np.empty((m, m))
+    has_dQ = np.zeros(pmax, dtype=np.bool_)
+    has_dR = np.zeros(pmax, dtype=np.bool_)
+    for i in range(p):
+        _ud_derivative(U, d, dPi0[i], dU[i], dd[i], wn)
+        _ud_derivative(U_Q, d_Q, dQ[i], dU_Q[i], dd_Q[i], wq)
+        _ud_derivative(U_R, d_R, dR[i], dU_R[i], dd_R[i], wm)
+        for r in range(q):
+            for c in range(q):
+                if dQ[i, r, c] != 0.0:
+                    has_dQ[i] = True
+        for r in range(m):
+            for c in range(m):
+                if dR[i, r, c] != 0.0:
+                    has_dR[i] = True
+    dGUQ = np.zeros((pmax, n, q))  # dGamma U_Q + Gamma dU_Q
+    for i in range(p):
+        for r in range(n):
+            for c in range(q):
+                acc = 0.0
+                for k in range(q):
+                    acc += dGamma[i, r, k] * U_Q[k, c] + Gamma[r, k] * dU_Q[i, k, c]
+                dGUQ[i, r, c] = acc
+    dURD = np.zeros((pmax, m, m))
+    for i in range(p):
+        for r in range(m):
+            for c in range(m):
+                dURD[i, r, c] = dU_R[i, r, c] * d_R[c] + U_R[r, c] * dd_R[i, c]
+    dzhat = np.zeros((pmax, n))
+    rhs = np.empty(n)
+    for i in range(p):
+        for r in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += (dU[i, r, k] * d[k] + U[r, k] * dd[i, k]) * zhat[k]
+            rhs[r] = dx0bar[i, r] - acc
+        for r in range(n - 1, -1, -1):
+            acc = rhs[r]
+            for k in range(r + 1, n):
+                acc -= U[r, k] * d[k] * dzhat[i, k]
+            dzhat[i, r] = acc / (U[r, r] * d[r])
+    return dU, dd, dd_Q, dU_R, dd_R, has_dQ, has_dR, dGUQ, dURD, dzhat
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
 def _filter_core(
     n, m, q, p,
     Phi, Gamma, H, Q, R, x0bar, Pi0,
@@ -239,66 +298,16 @@ def _filter_core(
     status = _factor_inputs(Pi0, Q, R, z, U, d, U_Q, d_Q, U_R, d_R)
     if status != _OK:
         return status
-    pmax = max(p, 1)
-    dU = np.zeros((pmax, n, n))
-    dd = np.zeros((pmax, n))
-    dU_Q = np.zeros((pmax, q, q))
-    dd_Q = np.zeros((pmax, q))
-    dU_R = np.zeros((pmax, m, m))
-    dd_R = np.zeros((pmax, m))
-    wn = np.empty((n, n))
-    wq = np.empty((q, q))
-    wm = np.empty((m, m))
-    # per parameter: does Q or R depend on it? (their blocks of dA and dD_w vanish otherwise)
-    has_dQ = np.zeros(pmax, dtype=np.bool_)
-    has_dR = np.zeros(pmax, dtype=np.bool_)
-    for i in range(p):
-        _ud_derivative(U, d, dPi0[i], dU[i], dd[i], wn)
-        _ud_derivative(U_Q, d_Q, dQ[i], dU_Q[i], dd_Q[i], wq)
-        _ud_derivative(U_R, d_R, dR[i], dU_R[i], dd_R[i], wm)
-        for r in range(q):
-            for c in range(q):
-                if dQ[i, r, c] != 0.0:
-                    has_dQ[i] = True
-        for r in range(m):
-            for c in range(m):
-                if dR[i, r, c] != 0.0:
-                    has_dR[i] = True
-
-    # -- constant blocks --------------------------------------------------------------
+    # -- constant blocks, zhat0 = (U D)^-1 x0bar, the derivatives of all three ------------
     GUQ = np.zeros((n, q))  # Gamma U_Q
     URD = np.empty((m, m))  # U_R D_R
     _constant_blocks(n, m, q, Gamma, U_Q, U_R, d_R, GUQ, URD)
-    dGUQ = np.zeros((pmax, n, q))  # dGamma U_Q + Gamma dU_Q
-    for i in range(p):
-        for r in range(n):
-            for c in range(q):
-                acc = 0.0
-                for k in range(q):
-                    acc += dGamma[i, r, k] * U_Q[k, c] + Gamma[r, k] * dU_Q[i, k, c]
-                dGUQ[i, r, c] = acc
-    dURD = np.zeros((pmax, m, m))
-    for i in range(p):
-        for r in range(m):
-            for c in range(m):
-                dURD[i, r, c] = dU_R[i, r, c] * d_R[c] + U_R[r, c] * dd_R[i, c]
-
-    # -- zhat0 = (U D)^-1 x0bar and dzhat0 -------------------------------------------
     zhat = np.empty(n)
     _initial_estimate(n, x0bar, U, d, zhat)
-    dzhat = np.zeros((pmax, n))
-    rhs = np.empty(n)
-    for i in range(p):
-        for r in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += (dU[i, r, k] * d[k] + U[r, k] * dd[i, k]) * zhat[k]
-            rhs[r] = dx0bar[i, r] - acc
-        for r in range(n - 1, -1, -1):
-            acc = rhs[r]
-            for k in range(r + 1, n):
-                acc -= U[r, k] * d[k] * dzhat[i, k]
-            dzhat[i, r] = acc / (U[r, r] * d[r])
+    pmax = max(p, 1)
+    dU, dd, dd_Q, dU_R, dd_R, has_dQ, has_dR, dGUQ, dURD, dzhat = _input_derivatives(
+        n, m, q, p, Gamma, dGamma, dQ, dR, dx0bar, dPi0, U, d, U_Q, d_Q, U_R, d_R, zhat
+    )
 
     # -- work arrays --------------------------------------------------------------------
     pre = np.zeros((kmax, cmax))

@@ -203,9 +203,8 @@ _PHI, _GUQ, _H, _DQ, _DR, _URD, _UR, _CONST_SLOTS = 0, 16, 20, 24, 25, 26, 27, 2
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
-def _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i):
-    """Lane i of a block: the UD factors, constant blocks and initial estimate of
-    aqf._kernels._filter_core (the same helpers) into the slots; the kernel status."""
+def _lane_factors_411(Pi0, Q, R, z):
+    """The UD factors of Pi0, Q, R of one lane (aqf._kernels._factor_inputs) and the status."""
     U = np.empty((4, 4))
     d = np.empty(4)
     U_Q = np.empty((1, 1))
@@ -213,13 +212,12 @@ def _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i):
     U_R = np.empty((1, 1))
     d_R = np.empty(1)
     status = _kernels._factor_inputs(Pi0, Q, R, z, U, d, U_Q, d_Q, U_R, d_R)
-    if status != _kernels._OK:
-        return status
-    GUQ = np.empty((4, 1))
-    URD = np.empty((1, 1))
-    _kernels._constant_blocks(4, 1, 1, Gamma, U_Q, U_R, d_R, GUQ, URD)
-    zhat = np.empty(4)
-    _kernels._initial_estimate(4, x0bar, U, d, zhat)
+    return status, U, d, U_Q, d_Q, U_R, d_R
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i):
+    """Lane i's system, UD factors, constant blocks and estimate into the slots."""
     for r in range(4):
         for c in range(4):
             consts[_PHI + 4 * r + c, i] = Phi[r, c]
@@ -232,6 +230,21 @@ def _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i):
     consts[_DR, i] = d_R[0]
     consts[_URD, i] = URD[0, 0]
     consts[_UR, i] = U_R[0, 0]
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i):
+    """Lane i of a block: the UD factors, constant blocks and initial estimate of
+    aqf._kernels._filter_core (the same helpers) into the slots; the kernel status."""
+    status, U, d, U_Q, d_Q, U_R, d_R = _lane_factors_411(Pi0, Q, R, z)
+    if status != _kernels._OK:
+        return status
+    GUQ = np.empty((4, 1))
+    URD = np.empty((1, 1))
+    _kernels._constant_blocks(4, 1, 1, Gamma, U_Q, U_R, d_R, GUQ, URD)
+    zhat = np.empty(4)
+    _kernels._initial_estimate(4, x0bar, U, d, zhat)
+    _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i)
     return status
 
 
@@ -252,6 +265,90 @@ def _idle_lane_411(consts, work, i):
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
+def _block_prediction(work, g, t):
+    """g[t] = U D zhat of every lane of a block into slots 4 t + r of g."""
+    zero = vsplat(0.0)
+    for r in range(4):
+        acc = zero
+        for c in range(4):
+            acc = acc + vload(work, _U + 4 * r + c) * vload(work, _D + c) * vload(work, _ZHAT + c)
+        vstore(g, 4 * t + r, acc)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_pre_array(consts, work, zt):
+    """The pre-array (eq. 12) of a block's step into its slots, rows zhat | Phi U (with
+    Gamma U_Q) | H U (with U_R), the measurement row and column zero where zt is missing;
+    returns zbar = z / (U_R D_R)."""
+    zero = vsplat(0.0)
+    for k in range(36):
+        vstore(work, _PRE + k, zero)
+    vstore(work, _WD, vload(consts, _DQ))
+    for c in range(4):
+        vstore(work, _WD + 1 + c, vload(work, _D + c))
+        vstore(work, _PRE + 1 + c, vload(work, _ZHAT + c))
+    vstore(work, _WD + 5, vload(consts, _DR))
+    for r in range(4):
+        vstore(work, _PRE + 6 * (1 + r), vload(consts, _GUQ + r))
+        for c in range(4):
+            acc = zero
+            for e in range(c + 1):
+                acc = acc + vload(consts, _PHI + 4 * r + e) * vload(work, _U + 4 * e + c)
+            vstore(work, _PRE + 6 * (1 + r) + 1 + c, acc)
+    zbar = zt / vload(consts, _URD)
+    vstore(work, _PRE + 5, vwhere_number(zt, -zbar, zero))
+    for c in range(4):
+        acc = zero
+        for e in range(c + 1):
+            acc = acc + vload(consts, _H + e) * vload(work, _U + 4 * e + c)
+        vstore(work, _PRE + 31 + c, vwhere_number(zt, acc, zero))
+    vstore(work, _PRE + 35, vwhere_number(zt, vload(consts, _UR), zero))
+    return zbar
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_mwgs(work):
+    """MWGS of the pre-array's rows, last to first (aqf.mwgs.mwgs), a select where a lane's
+    D_dag <= 0: A_dag, D_dag and W B^T into their slots, B^T in place of the pre-array."""
+    zero = vsplat(0.0)
+    one = vsplat(1.0)
+    for r in range(6):
+        for c in range(6):
+            vstore(work, _A + 6 * r + c, one if r == c else zero)
+    for j in range(5, -1, -1):
+        for c in range(6):
+            vstore(work, _WBT + 6 * j + c, vload(work, _WD + c) * vload(work, _PRE + 6 * j + c))
+        acc = zero
+        for c in range(6):
+            acc = acc + vload(work, _PRE + 6 * j + c) * vload(work, _WBT + 6 * j + c)
+        vstore(work, _DK + j, acc)
+        if j == 0:
+            break
+        for i2 in range(j):
+            s = zero
+            for c in range(6):
+                s = s + vload(work, _PRE + 6 * i2 + c) * vload(work, _WBT + 6 * j + c)
+            coef = s / acc
+            vstore(work, _A + 6 * i2 + j, vwhere_positive(acc, coef, vload(work, _A + 6 * i2 + j)))
+            for c in range(6):
+                old = vload(work, _PRE + 6 * i2 + c)
+                vstore(work, _PRE + 6 * i2 + c, vwhere_positive(acc, old - coef * vload(work, _PRE + 6 * j + c), old))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_read_off(work, zt, b, D_B, t):
+    """The innovation b, its D_B (NaN where zt is missing) and the next U, D, zhat."""
+    nan = vsplat(np.nan)
+    vstore(b, t, vwhere_number(zt, -vload(work, _A + 5), nan))
+    vstore(D_B, t, vwhere_number(zt, vload(work, _DK + 5), nan))
+    for r in range(4):
+        vstore(work, _ZHAT + r, vload(work, _A + 1 + r))
+        vstore(work, _D + r, vload(work, _DK + 1 + r))
+        for c in range(4):
+            vstore(work, _U + 4 * r + c, vload(work, _A + 6 * (1 + r) + 1 + c))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
 def _block_pass_411(consts, zT, g, b, D_B, work):
     """WIDTH value-only passes of the 4dDRCM (n = 4, m = q = 1) advanced together.
 
@@ -264,71 +361,14 @@ def _block_pass_411(consts, zT, g, b, D_B, work):
     g (N + 1, 4, WIDTH) = U D zhat, b and D_B (N, WIDTH), NaN at a missing sample.
     """
     N = zT.shape[0]
-    zero = vsplat(0.0)
-    one = vsplat(1.0)
-    nan = vsplat(np.nan)
     for t in range(N + 1):
-        for r in range(4):
-            acc = zero
-            for c in range(4):
-                acc = acc + vload(work, _U + 4 * r + c) * vload(work, _D + c) * vload(work, _ZHAT + c)
-            vstore(g, 4 * t + r, acc)
+        _block_prediction(work, g, t)
         if t == N:
             break
         zt = vload(zT, t)
-        # -- pre-array (eq. 12): rows zhat | Phi U (with Gamma U_Q) | H U (with U_R) ----
-        for k in range(36):
-            vstore(work, _PRE + k, zero)
-        vstore(work, _WD, vload(consts, _DQ))
-        for c in range(4):
-            vstore(work, _WD + 1 + c, vload(work, _D + c))
-            vstore(work, _PRE + 1 + c, vload(work, _ZHAT + c))
-        vstore(work, _WD + 5, vload(consts, _DR))
-        for r in range(4):
-            vstore(work, _PRE + 6 * (1 + r), vload(consts, _GUQ + r))
-            for c in range(4):
-                acc = zero
-                for e in range(c + 1):
-                    acc = acc + vload(consts, _PHI + 4 * r + e) * vload(work, _U + 4 * e + c)
-                vstore(work, _PRE + 6 * (1 + r) + 1 + c, acc)
-        zbar = zt / vload(consts, _URD)
-        vstore(work, _PRE + 5, vwhere_number(zt, -zbar, zero))
-        for c in range(4):
-            acc = zero
-            for e in range(c + 1):
-                acc = acc + vload(consts, _H + e) * vload(work, _U + 4 * e + c)
-            vstore(work, _PRE + 31 + c, vwhere_number(zt, acc, zero))
-        vstore(work, _PRE + 35, vwhere_number(zt, vload(consts, _UR), zero))
-        # -- MWGS of the rows, last to first --------------------------------------------
-        for r in range(6):
-            for c in range(6):
-                vstore(work, _A + 6 * r + c, one if r == c else zero)
-        for j in range(5, -1, -1):
-            for c in range(6):
-                vstore(work, _WBT + 6 * j + c, vload(work, _WD + c) * vload(work, _PRE + 6 * j + c))
-            acc = zero
-            for c in range(6):
-                acc = acc + vload(work, _PRE + 6 * j + c) * vload(work, _WBT + 6 * j + c)
-            vstore(work, _DK + j, acc)
-            if j == 0:
-                break
-            for i2 in range(j):
-                s = zero
-                for c in range(6):
-                    s = s + vload(work, _PRE + 6 * i2 + c) * vload(work, _WBT + 6 * j + c)
-                coef = s / acc
-                vstore(work, _A + 6 * i2 + j, vwhere_positive(acc, coef, vload(work, _A + 6 * i2 + j)))
-                for c in range(6):
-                    old = vload(work, _PRE + 6 * i2 + c)
-                    vstore(work, _PRE + 6 * i2 + c, vwhere_positive(acc, old - coef * vload(work, _PRE + 6 * j + c), old))
-        # -- read off ----------------------------------------------------------------
-        vstore(b, t, vwhere_number(zt, -vload(work, _A + 5), nan))
-        vstore(D_B, t, vwhere_number(zt, vload(work, _DK + 5), nan))
-        for r in range(4):
-            vstore(work, _ZHAT + r, vload(work, _A + 1 + r))
-            vstore(work, _D + r, vload(work, _DK + 1 + r))
-            for c in range(4):
-                vstore(work, _U + 4 * r + c, vload(work, _A + 6 * (1 + r) + 1 + c))
+        _block_pre_array(consts, work, zt)
+        _block_mwgs(work)
+        _block_read_off(work, zt, b, D_B, t)
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
@@ -618,12 +658,243 @@ def _aqf_lane(objective, z, rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi,
     return _kernels._OK
 
 
+# The sensitivities of a block (Algorithm 2) in slots after those of the value-only pass:
+# the derivative's work arrays dpre, dD_w, T1, M, dD_dag, then per parameter its state
+# dU, dd, dzhat; and per parameter its constants dPhi, dGamma U_Q, dH, dD_Q, dD_R,
+# d(U_R D_R), dU_R and whether Q and R depend on it (1.0 or 0.0).
+_DPRE, _DW, _T1, _MX, _DDK, _DSTATE = 144, 180, 186, 222, 258, 264
+_DU, _DD, _DZHAT, _DSTATE_SIZE = 0, 16, 20, 24
+_DPHI, _DGUQ, _DH, _DDQ, _DDR, _DURD, _DUR, _HAS_DQ, _HAS_DR, _DCONST_SIZE = 0, 16, 20, 24, 25, 26, 27, 28, 29, 30
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _setup_full_lane_411(P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0, z, consts, work, i):
+    """Lane i of a block with P sensitivities: :func:`_setup_lane_411`'s slots and the
+    derivatives of aqf._kernels._input_derivatives (the helper of _filter_core); the status."""
+    status, U, d, U_Q, d_Q, U_R, d_R = _lane_factors_411(Pi0, Q, R, z)
+    if status != _kernels._OK:
+        return status
+    GUQ = np.zeros((4, 1))
+    URD = np.empty((1, 1))
+    _kernels._constant_blocks(4, 1, 1, Gamma, U_Q, U_R, d_R, GUQ, URD)
+    zhat = np.empty(4)
+    _kernels._initial_estimate(4, x0bar, U, d, zhat)
+    _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i)
+    dU, dd, dd_Q, dU_R, dd_R, has_dQ, has_dR, dGUQ, dURD, dzhat = _kernels._input_derivatives(
+        4, 1, 1, P, Gamma, dGamma, dQ, dR, dx0bar, dPi0, U, d, U_Q, d_Q, U_R, d_R, zhat
+    )
+    for k in range(P):
+        cs = _CONST_SLOTS + _DCONST_SIZE * k
+        ws = _DSTATE + _DSTATE_SIZE * k
+        for r in range(4):
+            for c in range(4):
+                consts[cs + _DPHI + 4 * r + c, i] = dPhi[k, r, c]
+                work[ws + _DU + 4 * r + c, i] = dU[k, r, c]
+            consts[cs + _DGUQ + r, i] = dGUQ[k, r, 0]
+            consts[cs + _DH + r, i] = dH[k, 0, r]
+            work[ws + _DD + r, i] = dd[k, r]
+            work[ws + _DZHAT + r, i] = dzhat[k, r]
+        consts[cs + _DDQ, i] = dd_Q[k, 0]
+        consts[cs + _DDR, i] = dd_R[k, 0]
+        consts[cs + _DURD, i] = dURD[k, 0, 0]
+        consts[cs + _DUR, i] = dU_R[k, 0, 0]
+        consts[cs + _HAS_DQ, i] = 1.0 if has_dQ[k] else 0.0
+        consts[cs + _HAS_DR, i] = 1.0 if has_dR[k] else 0.0
+    return status
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _idle_full_lane_411(P, consts, work, i):
+    """:func:`_idle_lane_411` with zero sensitivities."""
+    _idle_lane_411(consts, work, i)
+    for k in range(_DCONST_SIZE * P):
+        consts[_CONST_SLOTS + k, i] = 0.0
+    for k in range(_DSTATE_SIZE * P):
+        work[_DSTATE + k, i] = 0.0
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_prediction_derivative(P, work, dg, t):
+    """dg[t] = d(U D zhat) of every lane of a block and parameter k into slots (t P + k) 4 + r."""
+    zero = vsplat(0.0)
+    for k in range(P):
+        ws = _DSTATE + _DSTATE_SIZE * k
+        for r in range(4):
+            acc = zero
+            for c in range(4):
+                u = vload(work, _U + 4 * r + c)
+                dc = vload(work, _D + c)
+                acc = acc + ((vload(work, ws + _DU + 4 * r + c) * dc + u * vload(work, ws + _DD + c)) * vload(work, _ZHAT + c)
+                             + u * dc * vload(work, ws + _DZHAT + c))  # fmt: skip
+            vstore(dg, (t * P + k) * 4 + r, acc)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_dpre(consts, work, zt, zbar, k):
+    """The derivative of the pre-array and of D_w in direction k (aqf.mwgs.mwgs_derivative's
+    inputs, as _filter_core builds them), the measurement row zero where zt is missing."""
+    zero = vsplat(0.0)
+    cs = _CONST_SLOTS + _DCONST_SIZE * k
+    ws = _DSTATE + _DSTATE_SIZE * k
+    for j in range(36):
+        vstore(work, _DPRE + j, zero)
+    vstore(work, _DW, vload(consts, cs + _DDQ))
+    for c in range(4):
+        vstore(work, _DW + 1 + c, vload(work, ws + _DD + c))
+        vstore(work, _DPRE + 1 + c, vload(work, ws + _DZHAT + c))
+    vstore(work, _DW + 5, vload(consts, cs + _DDR))
+    for r in range(4):
+        vstore(work, _DPRE + 6 * (1 + r), vload(consts, cs + _DGUQ + r))
+        for c in range(4):
+            acc = vload(consts, cs + _DPHI + 4 * r + c)
+            for e in range(c):
+                acc = acc + (vload(consts, cs + _DPHI + 4 * r + e) * vload(work, _U + 4 * e + c)
+                             + vload(consts, _PHI + 4 * r + e) * vload(work, ws + _DU + 4 * e + c))  # fmt: skip
+            vstore(work, _DPRE + 6 * (1 + r) + 1 + c, acc)
+    dzbar = (zero + vload(consts, cs + _DURD) * zbar) / vload(consts, _URD)
+    vstore(work, _DPRE + 5, vwhere_number(zt, dzbar, zero))
+    for c in range(4):
+        acc = vload(consts, cs + _DH + c)
+        for e in range(c):
+            acc = acc + (vload(consts, cs + _DH + e) * vload(work, _U + 4 * e + c)
+                         + vload(consts, _H + e) * vload(work, ws + _DU + 4 * e + c))  # fmt: skip
+        vstore(work, _DPRE + 31 + c, vwhere_number(zt, acc, zero))
+    vstore(work, _DPRE + 35, vwhere_number(zt, vload(consts, cs + _DUR), zero))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_mwgs_derivative(consts, work, zt, k):
+    """dA_dag (through M) and dD_dag of direction k: T1 = dA^T D_w B solved by A_dag, then
+    M and dD_dag (the sums of _filter_core, a select where a lane's Q or R does not depend
+    on the parameter or its sample is missing)."""
+    zero = vsplat(0.0)
+    two = vsplat(2.0)
+    cs = _CONST_SLOTS + _DCONST_SIZE * k
+    for r in range(6):
+        e0 = 0 if (r >= 1 and r <= 4) else 1
+        e1 = 5 if (r >= 1 and r <= 4) else 6
+        for c in range(6):
+            acc = zero
+            for e in range(e0, e1):
+                acc = acc + vload(work, _DPRE + 6 * r + e) * vload(work, _WBT + 6 * c + e)
+            vstore(work, _T1 + 6 * r + c, acc)
+    for r in range(4, -1, -1):
+        for e in range(r + 1, 6):
+            a = vload(work, _A + 6 * r + e)
+            for c in range(6):
+                vstore(work, _T1 + 6 * r + c, vload(work, _T1 + 6 * r + c) - a * vload(work, _T1 + 6 * e + c))
+    has_q = vload(consts, cs + _HAS_DQ)
+    has_r = vwhere_number(zt, vload(consts, cs + _HAS_DR), zero)
+    for r in range(6):
+        for c in range(r, 6):
+            acc = vwhere_positive(has_q, zero + vload(work, _PRE + 6 * r) * vload(work, _DW) * vload(work, _PRE + 6 * c), zero)
+            for e in range(1, 5):
+                acc = acc + vload(work, _PRE + 6 * r + e) * vload(work, _DW + e) * vload(work, _PRE + 6 * c + e)
+            acc = vwhere_positive(has_r, acc + vload(work, _PRE + 6 * r + 5) * vload(work, _DW + 5) * vload(work, _PRE + 6 * c + 5), acc)
+            if c == r:
+                vstore(work, _DDK + r, two * vload(work, _T1 + 7 * r) + acc)
+            else:
+                vstore(work, _MX + 6 * r + c, (vload(work, _T1 + 6 * r + c) + vload(work, _T1 + 6 * c + r) + acc) / vload(work, _DK + c))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_dA(work, r, c):
+    """dA_dag[r, c] = sum_{r <= e < c} A_dag[r, e] M[e, c] (0 for c <= r)."""
+    acc = vsplat(0.0)
+    for e in range(r, c):
+        acc = acc + vload(work, _A + 6 * r + e) * vload(work, _MX + 6 * e + c)
+    return acc
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_read_off_derivative(P, work, zt, db, dD_B, t, k):
+    """db, dD_B of direction k (NaN where zt is missing) and its next dU, dd, dzhat."""
+    nan = vsplat(np.nan)
+    ws = _DSTATE + _DSTATE_SIZE * k
+    vstore(db, t * P + k, vwhere_number(zt, -_block_dA(work, 0, 5), nan))
+    vstore(dD_B, t * P + k, vwhere_number(zt, vload(work, _DDK + 5), nan))
+    for r in range(4):
+        vstore(work, ws + _DZHAT + r, _block_dA(work, 0, 1 + r))
+        vstore(work, ws + _DD + r, vload(work, _DDK + 1 + r))
+        for c in range(4):
+            vstore(work, ws + _DU + 4 * r + c, _block_dA(work, 1 + r, 1 + c))
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _block_full_pass_411(P, consts, zT, g, dg, b, D_B, db, dD_B, work):
+    """WIDTH passes of the 4dDRCM with P sensitivities (Algorithm 2) advanced together.
+
+    Lane by lane the step of aqf._kernels._filter_core with p = P, the same IEEE operations
+    in the same order, each a vector instruction over the lanes: the value-only step of
+    :func:`_block_pass_411` and, per parameter, the derivative of the pre-array, of MWGS
+    (T1, M, dD_dag, dA_dag) and the read-off. A select stands where the scalar code
+    branches (a missing sample, D_dag <= 0, a parameter Q or R does not depend on).
+    Out: g and b, D_B as :func:`_block_pass_411`; dg (N + 1, P, 4, WIDTH), db and dD_B
+    (N, P, WIDTH).
+    """
+    N = zT.shape[0]
+    for t in range(N + 1):
+        _block_prediction(work, g, t)
+        _block_prediction_derivative(P, work, dg, t)
+        if t == N:
+            break
+        zt = vload(zT, t)
+        zbar = _block_pre_array(consts, work, zt)
+        _block_mwgs(work)
+        for k in range(P):
+            _block_dpre(consts, work, zt, zbar, k)
+            _block_mwgs_derivative(consts, work, zt, k)
+            _block_read_off_derivative(P, work, zt, db, dD_B, t, k)
+        _block_read_off(work, zt, b, D_B, t)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _full_block(P, packed, z, first, consts, work, zT, gB, dgB, bB, DBB, dbB, dDBB, out):
+    """Lanes first .. first + WIDTH - 1 (those that exist) through :func:`_block_full_pass_411`,
+    their g, dg, b, D_B, db, dD_B into ``out``; their status into ``out``."""
+    status, g, dg, b, D_B, db, dD_B = out[0], out[10], out[11], out[12], out[13], out[14], out[15]
+    L, N = z.shape[0], z.shape[1]
+    for i in range(WIDTH):
+        l = first + i
+        st = -1
+        if l < L:
+            _, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _kernels._unpack_system(packed[l])
+            st = _setup_full_lane_411(P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0, z[l],
+                                      consts, work, i)  # fmt: skip
+            status[l] = st
+        if st != _kernels._OK:
+            _idle_full_lane_411(P, consts, work, i)
+        for t in range(N):
+            zT[t, i] = z[l, t, 0] if st == _kernels._OK else np.nan
+    _block_full_pass_411(P, consts, zT, gB, dgB, bB, DBB, dbB, dDBB, work)
+    for i in range(min(WIDTH, L - first)):
+        l = first + i
+        if status[l] != _kernels._OK:
+            continue
+        for t in range(N + 1):
+            for r in range(4):
+                g[l, t, r] = gB[t, r, i]
+                for k in range(P):
+                    dg[l, k, t, r] = dgB[t, k, r, i]
+        for t in range(N):
+            b[l, t, 0] = bB[t, i]
+            D_B[l, t, 0] = DBB[t, i]
+            for k in range(P):
+                db[l, k, t, 0] = dbB[t, k, i]
+                dD_B[l, k, t, 0] = dDBB[t, k, i]
+
+
 @njit(inline="always", nogil=True, error_model="numpy")
 def _full_lanes(P, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, out):
-    """Every lane's full pass: aqf._kernels._filter_core with P sensitivities (the very code
-    of ud_filter_fast: g, dg, b, D_B, db, dD_B are its bits), the innovations, then the
-    AQF (:func:`_aqf_lane`) or the likelihood (:func:`_likelihood_lane`). P is an argument
-    so that each wrapper gets its constant-size copy."""
+    """Every lane's full pass with P sensitivities, then the innovations and the AQF
+    (:func:`_aqf_lane`) or the likelihood (:func:`_likelihood_lane`) of each lane.
+
+    The lanes run in blocks of WIDTH through :func:`_block_full_pass_411`; a block of one
+    lane (a call of one lane, the last of 4 k + 1) runs aqf._kernels._filter_core (the very
+    code of ud_filter_fast), which gives the same bits as a lane of the vector block
+    (``tests/test_lockstep.py``) at a quarter of the block's cost. P is an argument so
+    that each wrapper gets its constant-size copy.
+    """
     (status, value, grad, info, n_obs, n_windows, n_f, cond, cond_grad, terms,
      g, dg, b, D_B, db, dD_B, innov, eps, deps, f, jac) = out  # fmt: skip
     L, N = z.shape[0], z.shape[1]
@@ -631,19 +902,34 @@ def _full_lanes(P, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, 
     U_P = np.empty((N + 1, 4, 4))
     D_P = np.empty((N + 1, 4))
     U_B = np.empty((N, 1, 1))
+    consts = np.empty((_CONST_SLOTS + _DCONST_SIZE * P, WIDTH))
+    work = np.empty((_DSTATE + _DSTATE_SIZE * P, WIDTH))
+    zT = np.empty((N, WIDTH))
+    gB = np.empty((N + 1, 4, WIDTH))
+    dgB = np.empty((N + 1, P, 4, WIDTH))
+    bB = np.empty((N, WIDTH))
+    DBB = np.empty((N, WIDTH))
+    dbB = np.empty((N, P, WIDTH))
+    dDBB = np.empty((N, P, WIDTH))
     W = np.empty((nr, 4))
     dW = np.empty((P, nr, 4))
     basis = np.empty((nr, 4))
     last = np.empty((1, 4))
     a = np.empty(P)
     c = np.empty(P)
-    for l in range(L):
-        _, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _kernels._unpack_system(packed[l])
-        st = _filter_core(
-            4, 1, 1, P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
-            z[l], g[l], U_P, D_P, b[l], D_B[l], U_B, dg[l], db[l], dD_B[l],
-        )  # fmt: skip
-        if st == _kernels._OK:
+    for first in range(0, L, WIDTH):
+        if L - first == 1:
+            _, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _kernels._unpack_system(packed[first])
+            status[first] = _filter_core(
+                4, 1, 1, P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0,
+                z[first], g[first], U_P, D_P, b[first], D_B[first], U_B, dg[first], db[first], dD_B[first],
+            )  # fmt: skip
+        else:
+            _full_block(P, packed, z, first, consts, work, zT, gB, dgB, bB, DBB, dbB, dDBB, out)
+        for l in range(first, min(first + WIDTH, L)):
+            if status[l] != _kernels._OK:
+                continue
+            _, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0 = _kernels._unpack_system(packed[l])
             for t in range(N):
                 innov[l, t, 0] = b[l, t, 0] * math.sqrt(D_B[l, t, 0])
             if objective == 2:
@@ -654,9 +940,8 @@ def _full_lanes(P, objective, packed, z, rows_j, rows_k, burn_in, weight, rtol, 
                     if math.isfinite(b[l, t, 0]):
                         n += 1
                 n_obs[l] = n
-                st = _aqf_lane(objective, z[l], rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi, dH, l, out,
-                               W, dW, basis, last)  # fmt: skip
-        status[l] = st
+                status[l] = _aqf_lane(objective, z[l], rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi, dH, l,
+                                      out, W, dW, basis, last)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
