@@ -896,6 +896,55 @@ def _public_filter(packed, z, sens, g, dg, b_all, D_B_all, db_all, dD_B_all):
     )
 
 
+@njit(inline="always", nogil=True, error_model="numpy")
+def _aqf_sums(eps, deps, n_windows, grad):
+    """J = sum eps^2 / (2 N') (eq. 17) and dJ/dtheta_i = sum eps deps_i / N' (eq. 20) into
+    grad (its length the parameters to sum), summed sequentially over the present
+    components, t then r; returns J. Shared by the public pass and the full lanes
+    (aqf._lockstep)."""
+    T, nr = eps.shape
+    ps = grad.shape[0]
+    for i in range(ps):
+        grad[i] = 0.0
+    ss = 0.0
+    for t in range(T):
+        for r in range(nr):
+            e = eps[t, r]
+            if math.isfinite(e):
+                ss += e * e
+                for i in range(ps):
+                    grad[i] += e * deps[i, t, r]
+    for i in range(ps):
+        grad[i] /= n_windows
+    return ss / (2.0 * n_windows)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _likelihood_sums(b, D_B, db, dD_B, grad):
+    """(n_obs, log L) and d log L / dtheta into grad (its length the parameters to sum):
+    the terms of aqf.functional.loglikelihood_from_run summed sequentially over the
+    measured components in sample order. Shared by the public pass and the lanes of
+    aqf._lockstep."""
+    N, m = b.shape
+    ps = grad.shape[0]
+    for i in range(ps):
+        grad[i] = 0.0
+    ll = 0.0
+    n_obs = 0
+    for t in range(N):
+        for j in range(m):
+            bb = b[t, j]
+            if math.isfinite(bb):
+                D = D_B[t, j]
+                n_obs += 1
+                ll += _LOG_2PI + math.log(D) + D * bb * bb
+                for i in range(ps):
+                    grad[i] += dD_B[i, t, j] / D + 2.0 * D * bb * db[i, t, j] + bb * bb * dD_B[i, t, j]
+    for i in range(ps):
+        grad[i] *= -0.5
+    return n_obs, -0.5 * ll
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _public_aqf_pass(packed, observed, z, rows_j, rows_k, burn_in, sens):
     """(status, present, J, dJ) of the AQF (eq. 17, 20) at the system of ``packed``."""
@@ -917,18 +966,7 @@ def _public_aqf_pass(packed, observed, z, rows_j, rows_k, burn_in, sens):
     eps = np.empty((T, nr))
     deps = np.empty((ps, T, nr))
     present = _window_residuals(z, rows_j, rows_k, g, dg, W, dW, burn_in, eps, deps)
-    ss = 0.0
-    for t in range(T):
-        for r in range(nr):
-            e = eps[t, r]
-            if math.isfinite(e):
-                ss += e * e
-                for i in range(ps):
-                    grad[i] += e * deps[i, t, r]
-    n_windows = present / nr
-    for i in range(ps):
-        grad[i] /= n_windows
-    return status, present, ss / (2.0 * n_windows), grad
+    return status, present, _aqf_sums(eps, deps, present / nr, grad), grad
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -945,19 +983,8 @@ def _public_loglikelihood_pass(packed, z, sens):
     grad = np.zeros(ps)
     if status != _OK:
         return status, 0, 0.0, grad
-    ll = 0.0
-    n_obs = 0
-    for t in range(N):
-        bb = b[t, 0]
-        if math.isfinite(bb):
-            D = D_B[t, 0]
-            n_obs += 1
-            ll += _LOG_2PI + math.log(D) + D * bb * bb
-            for i in range(ps):
-                grad[i] += dD_B[i, t, 0] / D + 2.0 * D * bb * db[i, t, 0] + bb * bb * dD_B[i, t, 0]
-    for i in range(ps):
-        grad[i] *= -0.5
-    return status, n_obs, -0.5 * ll, grad
+    n_obs, ll = _likelihood_sums(b, D_B, db, dD_B, grad)
+    return status, n_obs, ll, grad
 
 
 _F64 = np.dtype(np.float64)

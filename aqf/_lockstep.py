@@ -90,21 +90,22 @@ def _window_matrix(Phi, H, rows_j, rows_k, W):
 
 @njit(inline="always", nogil=True, error_model="numpy")
 def _innovation_sums(objective, b_all, D_B_all):
-    """Over the measured innovations, in sample order: their number, the sum of
-    log 2 pi + log D_B + D_B b^2 (computed for the likelihood only, else 0) and of D_B b^2."""
+    """Over the measured innovations, in sample order: their number, for the likelihood
+    (objective 2) the sum of log 2 pi + log D_B + D_B b^2 (aqf._kernels._likelihood_sums,
+    else 0) and of D_B b^2."""
     N, m = b_all.shape
-    n_obs = 0
     ll = 0.0
+    if objective == 2:
+        n_obs, half = _kernels._likelihood_sums(b_all, D_B_all, np.empty((0, N, m)), np.empty((0, N, m)), np.empty(0))
+        ll = -2.0 * half
+    n_obs = 0
     ratio = 0.0
     for t in range(N):
         for j in range(m):
             bb = b_all[t, j]
             if math.isfinite(bb):
-                D = D_B_all[t, j]
                 n_obs += 1
-                if objective == 2:
-                    ll += _LOG_2PI + math.log(D) + D * bb * bb
-                ratio += D * (bb * bb)
+                ratio += D_B_all[t, j] * (bb * bb)
     return n_obs, ll, ratio
 
 
@@ -235,17 +236,18 @@ def _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i
 @njit(inline="always", nogil=True, error_model="numpy")
 def _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i):
     """Lane i of a block: the UD factors, constant blocks and initial estimate of
-    aqf._kernels._filter_core (the same helpers) into the slots; the kernel status."""
+    aqf._kernels._filter_core (the same helpers) into the slots; the kernel status and,
+    for the sensitivities, (U, d, U_Q, d_Q, U_R, d_R, zhat)."""
     status, U, d, U_Q, d_Q, U_R, d_R = _lane_factors_411(Pi0, Q, R, z)
+    zhat = np.empty(4)
     if status != _kernels._OK:
-        return status
-    GUQ = np.empty((4, 1))
+        return status, U, d, U_Q, d_Q, U_R, d_R, zhat
+    GUQ = np.zeros((4, 1))
     URD = np.empty((1, 1))
     _kernels._constant_blocks(4, 1, 1, Gamma, U_Q, U_R, d_R, GUQ, URD)
-    zhat = np.empty(4)
     _kernels._initial_estimate(4, x0bar, U, d, zhat)
     _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i)
-    return status
+    return status, U, d, U_Q, d_Q, U_R, d_R, zhat
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
@@ -414,7 +416,7 @@ def _lanes_411(objective, Phi, Gamma, H, Q, R, x0bar, Pi0, z, rows_j, rows_k, bu
         for i in range(WIDTH):
             l = first + i
             ok[i] = l < L and _setup_lane_411(Phi[l], Gamma[l], H[l], Q[l], R[l], x0bar[l], Pi0[l], z[l], consts,
-                                              work, i) == _kernels._OK  # fmt: skip
+                                              work, i)[0] == _kernels._OK  # fmt: skip
             if not ok[i]:
                 _idle_lane_411(consts, work, i)
             for t in range(N):
@@ -490,10 +492,10 @@ class FullLanes(NamedTuple):
     """(L,) 0 where the lane's pass is complete, else why not (a kernel status of
     :mod:`aqf._kernels`, :data:`_UNOBSERVABLE`, :data:`_NO_WINDOW`)."""
     value: np.ndarray
-    """(L,) the AQF J = |f|^2 / 2 (eq. 17, the condition's entry included), or minus the
-    log-likelihood per measured sample."""
+    """(L,) the AQF J (eq. 17, plus 0.5 (w c)^2 with the condition; |f|^2 / 2 to rounding),
+    or minus the log-likelihood per measured sample."""
     grad: np.ndarray
-    """(L, p) its gradient in theta: J^T f, or minus the score per measured sample."""
+    """(L, p) its gradient in theta (eq. 20; J^T f to rounding), or minus the score per measured sample."""
     info: np.ndarray
     """(L, p, p) MLE: the expected information per measured sample."""
     n_obs: np.ndarray
@@ -574,57 +576,36 @@ def _least_squares_lane(eps, deps, n_windows, f, jac):
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
-def _half_square_lane(f, jac, n_f, grad):
-    """0.5 |f|^2 and J^T f into grad, summed in the order of f."""
-    P = grad.shape[0]
-    ss = 0.0
-    for i in range(P):
-        grad[i] = 0.0
-    for k in range(n_f):
-        ss += f[k] * f[k]
-        for i in range(P):
-            grad[i] += jac[k, i] * f[k]
-    return 0.5 * ss
-
-
-@njit(inline="always", nogil=True, error_model="numpy")
 def _likelihood_lane(b, D_B, db, dD_B, grad, info, a, c):
-    """Minus the log-likelihood per measured sample, its gradient into grad and the
-    expected information per sample into info (aqf.functional.loglikelihood_from_run,
-    aqf.covariance.fisher_information: their terms, summed in sample order); returns
+    """Minus the log-likelihood per measured sample and its gradient into grad (the sums of
+    aqf._kernels._likelihood_sums), the expected information per sample into info (the
+    terms of aqf.covariance.fisher_information summed in sample order); returns
     (value, n_obs)."""
     N = b.shape[0]
     P = grad.shape[0]
-    n = 0
-    ll = 0.0
+    n, ll = _kernels._likelihood_sums(b, D_B, db, dD_B, grad)
+    half = np.zeros((P, P))
     for i in range(P):
-        grad[i] = 0.0
+        grad[i] = -grad[i] / n
         for j in range(P):
             info[i, j] = 0.0
-    half = np.zeros((P, P))
     for t in range(N):
         bb = b[t, 0]
         if not math.isfinite(bb):
             continue
         D = D_B[t, 0]
-        n += 1
-        ll += _LOG_2PI + math.log(D) + D * bb * bb
         root = math.sqrt(D)
         for i in range(P):
-            dD = dD_B[i, t, 0]
-            dbi = db[i, t, 0]
-            grad[i] += dD / D + 2.0 * D * bb * dbi + bb * bb * dD
-            a[i] = dD / D
-            c[i] = (dD * bb + D * dbi) / root
+            a[i] = dD_B[i, t, 0] / D
+            c[i] = (dD_B[i, t, 0] * bb + D * db[i, t, 0]) / root
         for i in range(P):
             for j in range(P):
                 half[i, j] += a[i] * a[j]
                 info[i, j] += c[i] * c[j]
     for i in range(P):
-        grad[i] = -(-0.5 * grad[i]) / n
         for j in range(P):
             info[i, j] = (0.5 * half[i, j] + info[i, j]) / n
-    return -(-0.5 * ll) / n, n
+    return -ll / n, n
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
@@ -632,7 +613,8 @@ def _aqf_lane(objective, z, rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi,
     """The AQF of lane l from its filter pass: W* (eq. 7) after the staircase test of its
     rows, dW*/dtheta, the window residuals and their derivatives (the kernels of
     aqf._kernels.window_residuals), f and df/dtheta, for objective 1 the condition's
-    entry, then J and its gradient. Returns the lane's status."""
+    entry; J and its gradient (aqf._kernels._aqf_sums, the public pass's sums, plus the
+    condition's term 0.5 (w c)^2). Returns the lane's status."""
     (status, value, grad, info, n_obs, n_windows, n_f, cond, cond_grad, terms,
      g, dg, b, D_B, db, dD_B, innov, eps, deps, f, jac) = out  # fmt: skip
     nr = rows_j.shape[0]
@@ -645,6 +627,7 @@ def _aqf_lane(objective, z, rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi,
     if present == 0:
         return _NO_WINDOW
     n_windows[l] = present / nr
+    value[l] = _kernels._aqf_sums(eps[l], deps[l], n_windows[l], grad[l])
     k = _least_squares_lane(eps[l], deps[l], n_windows[l], f[l], jac[l])
     if objective == 1:
         cval = _condition_lane(b[l], D_B[l], db[l], dD_B[l], cond_grad[l], terms[l])
@@ -652,9 +635,10 @@ def _aqf_lane(objective, z, rows_j, rows_k, burn_in, weight, rtol, Phi, H, dPhi,
         f[l, k] = weight * cval
         for i in range(dPhi.shape[0]):
             jac[l, k, i] = weight * cond_grad[l, i]
+            grad[l, i] += jac[l, k, i] * f[l, k]
+        value[l] += 0.5 * f[l, k] * f[l, k]
         k += 1
     n_f[l] = k
-    value[l] = _half_square_lane(f[l], jac[l], k, grad[l])
     return _kernels._OK
 
 
@@ -671,15 +655,9 @@ _DPHI, _DGUQ, _DH, _DDQ, _DDR, _DURD, _DUR, _HAS_DQ, _HAS_DR, _DCONST_SIZE = 0, 
 def _setup_full_lane_411(P, Phi, Gamma, H, Q, R, x0bar, Pi0, dPhi, dGamma, dH, dQ, dR, dx0bar, dPi0, z, consts, work, i):
     """Lane i of a block with P sensitivities: :func:`_setup_lane_411`'s slots and the
     derivatives of aqf._kernels._input_derivatives (the helper of _filter_core); the status."""
-    status, U, d, U_Q, d_Q, U_R, d_R = _lane_factors_411(Pi0, Q, R, z)
+    status, U, d, U_Q, d_Q, U_R, d_R, zhat = _setup_lane_411(Phi, Gamma, H, Q, R, x0bar, Pi0, z, consts, work, i)
     if status != _kernels._OK:
         return status
-    GUQ = np.zeros((4, 1))
-    URD = np.empty((1, 1))
-    _kernels._constant_blocks(4, 1, 1, Gamma, U_Q, U_R, d_R, GUQ, URD)
-    zhat = np.empty(4)
-    _kernels._initial_estimate(4, x0bar, U, d, zhat)
-    _store_lane_411(Phi, H, U, d, zhat, GUQ, d_Q, d_R, URD, U_R, consts, work, i)
     dU, dd, dd_Q, dU_R, dd_R, has_dQ, has_dR, dGUQ, dURD, dzhat = _kernels._input_derivatives(
         4, 1, 1, P, Gamma, dGamma, dQ, dR, dx0bar, dPi0, U, d, U_Q, d_Q, U_R, d_R, zhat
     )

@@ -16,8 +16,8 @@ from ._kernels import (
     kernel_inputs, pack_observability, pack_system, public_aqf_pass, public_loglikelihood_pass, staircase,
     ud_filter_fast, window_residuals,
 )
-from ._lockstep import OBJECTIVES, lockstep_values
-from .observability import observability_structure
+from ._lockstep import OBJECTIVES, lockstep_full, lockstep_values
+from .observability import _RANK_RTOL, observability_structure
 from .smoother import linear_functional_variance, ud_rts_smoother
 
 __all__ = ["warmup"]
@@ -56,7 +56,12 @@ def warmup(all_sizes: bool = False) -> float:
     linear_functional_variance(smoothed, np.full(12, 1.0 / 12), model.readout.daily_mean, compiled=True)
     # the same with the measurement noise as a third parameter (its own constant-size kernel)
     noisy = Drcm4(R="estimate", prior="explicit", x0bar=model.x0bar, Pi0=model.Pi0)
-    ud_filter_fast(noisy.system(np.array([0.01, 0.3, 0.125**2])), z, sensitivities=True)
+    noisy_S = noisy.system(np.array([0.01, 0.3, 0.125**2]))
+    ud_filter_fast(noisy_S, z, sensitivities=True)
+    # the full passes of identify (Objective.evaluate, evaluate_many): one kernel per p
+    for system in (S, noisy_S):
+        lanes = np.stack([pack_system(kernel_inputs(system))] * 2)
+        lockstep_full(lanes, np.stack([z, z]), structure.rows, objective="aqf", burn_in=1, rtol=_RANK_RTOL)
     # the start search of identify: the candidates as lanes of one call (every objective)
     for kind in OBJECTIVES:
         lockstep_values([S, S], np.stack([z, z]), structure.rows, objective=kind, burn_in=1)

@@ -217,7 +217,7 @@ def test_a_fit_needs_no_kernel_beyond_the_warmup():
 
     aqf.warmup()
     kernels = (_kernels._filter_kernel_4112, _kernels._filter_kernel_411, _kernels._staircase,
-               _kernels._window_residuals, _lockstep._lanes_411)
+               _kernels._window_residuals, _lockstep._lanes_411, _lockstep._full_lanes_2, _lockstep._full_lanes_3)
     before = [len(k.signatures) for k in kernels]
     z = aqf.simulate(aqf.Drcm4(u_star=36.0), theta=(0.01, 0.3), n=288, seed=4)
     z[100:110] = np.nan

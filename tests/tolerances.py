@@ -108,3 +108,11 @@ THRESHOLD_QUANTILE_ATOL = 0.1
 #: ulp each. Times without a fraction are exact integers and must be equal.
 ULPS_TIMESTAMP = 2
 ATOL_TIMESTAMP_FRACTION = 1e-14
+
+#: The same terms summed in another order: the compiled full passes (aqf._lockstep) sum
+#: sequentially in sample order where the one-by-one path lets numpy (pairwise) or BLAS
+#: sum. A sequential sum of K terms is within (K - 1) u sum |terms| of the exact sum
+#: (u = 1.1e-16), pairwise and BLAS within less: for K <= 1200 (300 samples, four window
+#: components each) the two differ by at most 2.7e-13 of the sum of the terms' magnitudes
+#: (the bound the tests hold them to, with headroom; measured: 1e-15 relative at N = 288).
+RTOL_SUM_ORDER = 1e-12
