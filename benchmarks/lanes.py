@@ -2,6 +2,7 @@
 the lanes one after another through the scalar filter.
 
     .venv/bin/python -m benchmarks.lanes [--N 288] [--lanes 14 64 256] [--repeats 15] [--fits 100]
+        [--full-lanes 1 4 8 16] [--full-fits 100]
 
 For each lane count L: L thetas of the 4dDRCM on one simulated day (N samples, a gap of
 12 samples), the AQF value of every lane. Both kernels run in the same process, timed by
@@ -11,6 +12,14 @@ It also reports whether the vector kernel's machine code uses vector registers, 
 ``--fits K`` the CPU time of ``aqf.identify`` per fit on the first K series of the
 identify_many benchmark (benchmarks/batch.py) with each kernel in the start search, in
 interleaved rounds.
+
+The full passes (value and sensitivities, ``Objective.evaluate``): ``--full-lanes`` times,
+per lane, the one-by-one path (the filter kernel, the window kernel, numpy around them),
+one lane of the compiled full pass (``Objective.evaluate`` alone) and blocks of L lanes
+(``aqf.objective.evaluate_many``, L subjects at one theta each), the AQF and the MLE, in
+interleaved repetitions; ``--full-fits K`` the CPU per ``aqf.identify`` fit with the one-by-one
+full pass and with the compiled one (alone), interleaved rounds, and the largest relative
+difference of theta between the two.
 """
 
 from __future__ import annotations
@@ -104,18 +113,92 @@ def fit_cost(K: int, rounds: int = 3) -> dict:
                 bitwise_equal=bool(np.array_equal(thetas["vector"], thetas["scalar"])))  # fmt: skip
 
 
+def _full_objectives(L: int, N: int, method: str):
+    from aqf.objective import Objective
+
+    model = aqf.Drcm4(u_star=36.0)
+    objectives = []
+    for seed in range(L):
+        z = aqf.simulate(model, (0.01, 0.3), N, seed=seed)
+        z[N // 3 + seed : N // 3 + seed + 12] = np.nan
+        objectives.append(Objective(prepare(model, z, purpose="likelihood" if method == "mle" else "aqf"), method, 0))
+    return objectives
+
+
+def measure_full(lane_counts, N: int, repeats: int, method: str) -> dict:
+    """CPU per lane (us) of the full pass: "one by one", "alone" and each L of ``lane_counts``."""
+    from aqf.objective import _lane_passes
+
+    objectives = _full_objectives(max(lane_counts), N, method)
+    theta = np.array([0.01, 0.3])
+    calls = {"one by one": (lambda: objectives[0]._full_pass_one_by_one(theta), 1),
+             "alone": (lambda: objectives[0]._full_pass(theta), 1)}  # fmt: skip
+    for L in lane_counts:
+        calls[f"{L} lanes"] = ((lambda L=L: _lane_passes(objectives[:L], [theta] * L)), L)
+    times: dict[str, list[float]] = {k: [] for k in calls}
+    for call, _ in calls.values():
+        call()
+    for _ in range(repeats):
+        for name, (call, L) in calls.items():
+            t0 = time.thread_time()
+            for _ in range(5):
+                call()
+            times[name].append((time.thread_time() - t0) / 5 / L)
+    return {k: float(np.median(v)) * 1e6 for k, v in times.items()}
+
+
+def full_fit_cost(K: int, rounds: int = 3) -> dict:
+    """CPU per ``aqf.identify`` fit with the one-by-one full pass and with the compiled one."""
+    from aqf.objective import Objective
+
+    from .speed import SEED, THETA0, THETA_TRUE
+
+    model = aqf.Drcm4(u_star=36.0)
+    series = [aqf.simulate(model, THETA_TRUE, 288, seed=SEED + 1 + i) for i in range(K)]
+    compiled = Objective._full_pass
+    paths = {"compiled": compiled, "one by one": Objective._full_pass_one_by_one}
+    best = {k: np.inf for k in paths}
+    thetas = {}
+    try:
+        for _ in range(rounds):
+            for name, path in paths.items():
+                Objective._full_pass = path
+                t0 = time.thread_time()
+                fits = [aqf.identify(model, z, THETA0) for z in series]
+                best[name] = min(best[name], (time.thread_time() - t0) / K)
+                thetas[name] = np.array([f.theta for f in fits])
+    finally:
+        Objective._full_pass = compiled
+    diff = np.abs(thetas["compiled"] - thetas["one by one"]) / np.abs(thetas["one by one"])
+    return dict(compiled_ms=best["compiled"] * 1e3, one_by_one_ms=best["one by one"] * 1e3,
+                max_rel_theta=float(np.max(diff)))  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--N", type=int, default=288)
-    ap.add_argument("--lanes", type=int, nargs="+", default=[14, 64, 256])
+    ap.add_argument("--lanes", type=int, nargs="*", default=[14, 64, 256])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--fits", type=int, default=0, help="also time K identify fits with each kernel")
+    ap.add_argument("--full-lanes", type=int, nargs="*", default=[1, 4, 8, 16])
+    ap.add_argument("--full-fits", type=int, default=0, help="also time K identify fits with each full pass")
     args = ap.parse_args(argv)
     aqf.warmup()
-    measure(2, args.N, 1)  # compile the scalar kernel
-    print(f"vector width {WIDTH} lanes; vector kernel machine code: {_vector_instructions(2, args.N)}")
-    print(f"| lanes | scalar us/lane | vector us/lane | vector / scalar | bit for bit |")
-    print(f"|---:|---:|---:|---:|---|")
+    if args.full_lanes:
+        for method in ("aqf", "mle"):
+            r = measure_full(args.full_lanes, args.N, args.repeats, method)
+            print(f"full pass, {method}, N = {args.N}, us of CPU per lane: "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in r.items()))  # fmt: skip
+    if args.full_fits:
+        f = full_fit_cost(args.full_fits)
+        print(f"identify, {args.full_fits} fits: {f['compiled_ms']:.2f} ms of CPU per fit with the compiled full "
+              f"pass, {f['one_by_one_ms']:.2f} ms one by one (ratio {f['compiled_ms'] / f['one_by_one_ms']:.3f}); "
+              f"theta differs by at most {f['max_rel_theta']:.2g} relative")  # fmt: skip
+    if args.lanes:
+        measure(2, args.N, 1)  # compile the scalar kernel
+        print(f"vector width {WIDTH} lanes; vector kernel machine code: {_vector_instructions(2, args.N)}")
+        print(f"| lanes | scalar us/lane | vector us/lane | vector / scalar | bit for bit |")
+        print(f"|---:|---:|---:|---:|---|")
     for L in args.lanes:
         r = measure(L, args.N, args.repeats)
         print(f"| {r['L']} | {r['scalar_us']:.1f} | {r['vector_us']:.1f} | {r['ratio']:.3f} | {r['bitwise_equal']} |")

@@ -122,7 +122,7 @@ def test_each_lane_of_a_batch_is_the_pass_alone_bit_for_bit(N, method, noisy, bu
             _equal(a._last, b._last)
             if method == "aqf":
                 ua = np.frombuffer(a._key)
-                assert a.condition(ua) == b.condition(ua) or _condition_equal(a.condition(ua), b.condition(ua))
+                assert _condition_equal(a.condition(ua), b.condition(ua))
 
 
 def _condition_equal(x, y) -> bool:
