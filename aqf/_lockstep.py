@@ -1,4 +1,5 @@
-"""Value-only filter passes of many parameter points in one compiled call (lanes).
+"""Filter passes of many parameter points in one compiled call (lanes): value-only passes
+(:func:`lockstep_values`) and full passes with their sensitivities (:func:`lockstep_full`).
 
 A lane is one theta on one series: the candidates of :func:`aqf.identify`'s start search
 on one subject (theta0 and the model's candidates), or the candidates of many subjects
@@ -32,6 +33,30 @@ it ran no faster per lane than the loop over ``_filter_core``.
 
 What the kernel covers is what ``ud_filter_fast`` covers (every sample fully measured or
 fully missing); the caller sends any other series one by one.
+
+Full passes (:func:`lockstep_full`, for :meth:`aqf.objective.Objective.evaluate` and
+:func:`aqf.objective.evaluate_many`): the 4dDRCM sizes with p = 2 or 3 (R estimated). One
+call runs, per lane, Algorithm 2 with its sensitivities, the staircase test of W*'s rows
+(:func:`aqf.observability.check_observable`), W* and dW*/dtheta, the window residuals eps and
+deps (eq. 15, 21), the residual vector f and df/dtheta, J and its gradient (eq. 17, 20), with
+R estimated the innovation-variance condition and its row of f, or for the MLE minus the
+log-likelihood per sample, its gradient and the expected information, and the standardized
+innovations: all that the one-by-one path assembles in Python around the filter kernel.
+The filter runs in vector blocks of four lanes (:func:`_block_full_pass_411`: the step of
+``_filter_core`` with p sensitivities, the same IEEE operations in the same order lane by
+lane, a select where the scalar code branches); a block of one lane (a call of one lane,
+the last lane of 4 k + 1) runs ``_filter_core`` itself, whose bits are the vector lane's.
+So a lane's results are the same alone and in any batch (``tests/test_full_lanes.py``).
+eps, deps, f, df/dtheta and the innovations are those of the one-by-one path bit for bit,
+J and its gradient those of the public one-call pass (the sums of
+:func:`aqf._kernels._aqf_sums`), the rest (the likelihood, the information, the condition)
+summed in sample order where the one-by-one path lets numpy or BLAS sum.
+
+CPU per full pass at N = 288 (``python -m benchmarks.lanes --lanes --full-lanes 1 4 8 16``,
+``time.thread_time``, medians of 15 interleaved repetitions, load average 14-19 on the two
+cores): the AQF 341 us one by one, 314 us alone (one lane), 141 / 135 / 164 us per lane in
+calls of 4 / 8 / 16 lanes; the MLE 387, 293, 117 / 147 / 137 us. An ``identify`` fit alone
+(``--full-fits 100``): 5.82 ms of CPU against 6.09 ms with the one-by-one full pass.
 """
 
 from __future__ import annotations

@@ -12,6 +12,12 @@ u in turn) and counts every pass it makes, value-only passes included, so that
 ``FitResult.n_evaluations`` is the true cost of a fit.
 
 The chain rule dJ/du = theta * dJ/dtheta keeps the Algorithm-2 gradient exact in u.
+
+For the 4dDRCM sizes a full pass is one compiled call (:func:`aqf._lockstep.lockstep_full`:
+the filter with its sensitivities, W* and its test, the windows, f and df/dtheta, the
+sums), one lane for :meth:`Objective.evaluate` and many for :func:`evaluate_many` (the full
+passes of many subjects at once); a lane's results are the same bits alone and in a batch.
+Other models and the numpy reference (:mod:`aqf.backend`) take the one-by-one pass.
 """
 
 from __future__ import annotations

@@ -88,31 +88,6 @@ def measure(L: int, N: int, repeats: int, seed: int = 1) -> dict:
                 bitwise_equal=bool(np.array_equal(outs["scalar"], outs["vector"], equal_nan=True)))  # fmt: skip
 
 
-def fit_cost(K: int, rounds: int = 3) -> dict:
-    """CPU per ``aqf.identify`` fit (the identify_many benchmark's first K series, theta0 of
-    benchmarks/speed.py) with the vector lanes and with the scalar lanes in the start search;
-    the best of the interleaved rounds, and whether the fits are equal bit for bit."""
-    from .speed import SEED, THETA0, THETA_TRUE
-
-    model = aqf.Drcm4(u_star=36.0)
-    series = [aqf.simulate(model, THETA_TRUE, 288, seed=SEED + 1 + i) for i in range(K)]
-    kernels = {"vector": _lockstep._lanes_411, "scalar": _scalar_lanes_411}
-    best = {k: np.inf for k in kernels}
-    thetas = {}
-    try:
-        for _ in range(rounds):
-            for name, kernel in kernels.items():
-                _lockstep._lanes_411 = kernel
-                t0 = time.thread_time()
-                fits = [aqf.identify(model, z, THETA0) for z in series]
-                best[name] = min(best[name], (time.thread_time() - t0) / K)
-                thetas[name] = np.array([f.theta for f in fits])
-    finally:
-        _lockstep._lanes_411 = kernels["vector"]
-    return dict(vector_ms=best["vector"] * 1e3, scalar_ms=best["scalar"] * 1e3,
-                bitwise_equal=bool(np.array_equal(thetas["vector"], thetas["scalar"])))  # fmt: skip
-
-
 def _full_objectives(L: int, N: int, method: str):
     from aqf.objective import Objective
 
@@ -147,26 +122,50 @@ def measure_full(lane_counts, N: int, repeats: int, method: str) -> dict:
     return {k: float(np.median(v)) * 1e6 for k, v in times.items()}
 
 
-def full_fit_cost(K: int, rounds: int = 3) -> dict:
-    """CPU per ``aqf.identify`` fit with the one-by-one full pass and with the compiled one."""
-    from aqf.objective import Objective
-
+def _fits_each_way(K: int, rounds: int, ways: dict) -> tuple[dict, dict]:
+    """CPU per ``aqf.identify`` fit (the identify_many benchmark's first K series, theta0 of
+    benchmarks/speed.py), the best of interleaved rounds, and the thetas of the fits, for
+    each way: ``ways[name]()`` puts that way in place before its fits."""
     from .speed import SEED, THETA0, THETA_TRUE
 
     model = aqf.Drcm4(u_star=36.0)
     series = [aqf.simulate(model, THETA_TRUE, 288, seed=SEED + 1 + i) for i in range(K)]
-    compiled = Objective._full_pass
-    paths = {"compiled": compiled, "one by one": Objective._full_pass_one_by_one}
-    best = {k: np.inf for k in paths}
+    best = {k: np.inf for k in ways}
     thetas = {}
+    for _ in range(rounds):
+        for name, put_in_place in ways.items():
+            put_in_place()
+            t0 = time.thread_time()
+            fits = [aqf.identify(model, z, THETA0) for z in series]
+            best[name] = min(best[name], (time.thread_time() - t0) / K)
+            thetas[name] = np.array([f.theta for f in fits])
+    return best, thetas
+
+
+def fit_cost(K: int, rounds: int = 3) -> dict:
+    """CPU per fit with the vector lanes and with the scalar lanes in the start search, and
+    whether the fits are equal bit for bit."""
+    vector = _lockstep._lanes_411
+    ways = {"vector": lambda: setattr(_lockstep, "_lanes_411", vector),
+            "scalar": lambda: setattr(_lockstep, "_lanes_411", _scalar_lanes_411)}  # fmt: skip
     try:
-        for _ in range(rounds):
-            for name, path in paths.items():
-                Objective._full_pass = path
-                t0 = time.thread_time()
-                fits = [aqf.identify(model, z, THETA0) for z in series]
-                best[name] = min(best[name], (time.thread_time() - t0) / K)
-                thetas[name] = np.array([f.theta for f in fits])
+        best, thetas = _fits_each_way(K, rounds, ways)
+    finally:
+        _lockstep._lanes_411 = vector
+    return dict(vector_ms=best["vector"] * 1e3, scalar_ms=best["scalar"] * 1e3,
+                bitwise_equal=bool(np.array_equal(thetas["vector"], thetas["scalar"])))  # fmt: skip
+
+
+def full_fit_cost(K: int, rounds: int = 3) -> dict:
+    """CPU per fit with the compiled full pass and with the one-by-one full pass, and the
+    largest relative difference of theta between the two."""
+    from aqf.objective import Objective
+
+    compiled = Objective._full_pass
+    ways = {"compiled": lambda: setattr(Objective, "_full_pass", compiled),
+            "one by one": lambda: setattr(Objective, "_full_pass", Objective._full_pass_one_by_one)}  # fmt: skip
+    try:
+        best, thetas = _fits_each_way(K, rounds, ways)
     finally:
         Objective._full_pass = compiled
     diff = np.abs(thetas["compiled"] - thetas["one by one"]) / np.abs(thetas["one by one"])
