@@ -52,11 +52,13 @@ J and its gradient those of the public one-call pass (the sums of
 :func:`aqf._kernels._aqf_sums`), the rest (the likelihood, the information, the condition)
 summed in sample order where the one-by-one path lets numpy or BLAS sum.
 
-CPU per full pass at N = 288 (``python -m benchmarks.lanes --lanes --full-lanes 1 4 8 16``,
-``time.thread_time``, medians of 15 interleaved repetitions, load average 14-19 on the two
-cores): the AQF 341 us one by one, 314 us alone (one lane), 141 / 135 / 164 us per lane in
-calls of 4 / 8 / 16 lanes; the MLE 387, 293, 117 / 147 / 137 us. An ``identify`` fit alone
-(``--full-fits 100``): 5.82 ms of CPU against 6.09 ms with the one-by-one full pass.
+CPU per full pass at N = 288 (``python -m benchmarks.lanes --lanes --full-lanes 1 4 16``,
+``time.thread_time``, medians of 25 interleaved repetitions, load average 9-10 on the two
+cores): the AQF 300 us one by one, 241 us alone (one lane), 125 / 140 us per lane in calls
+of 4 / 16 lanes; the MLE 315, 225, 101 / 117 us. Inside ``identify`` fits, where every
+theta is new, a pass alone costs the same as one by one (~285 us): the scalar filter with
+its sensitivities is most of it; the lanes pay off when a driver batches many subjects'
+passes through :func:`aqf.objective.evaluate_many` (docs/performance.md).
 """
 
 from __future__ import annotations
