@@ -296,7 +296,8 @@ def evaluate_many(objectives: Sequence[Objective], U: Sequence[np.ndarray]) -> l
     """
     if len({id(o) for o in objectives}) < len(objectives):  # one objective twice: the loop's order matters
         return [o.evaluate(u) for o, u in zip(objectives, U)]
-    todo = [i for i, (o, u) in enumerate(zip(objectives, U)) if o._last is None or o._key != np.asarray(u, dtype=float).tobytes()]
+    keys = [np.asarray(u, dtype=float).tobytes() for u in U]
+    todo = [i for i, o in enumerate(objectives) if o._last is None or o._key != keys[i]]  # the memo's misses
     thetas = [np.exp(U[i]) for i in todo]
     try:
         for i, theta, lane in zip(todo, thetas, _lane_passes([objectives[i] for i in todo], thetas)):
