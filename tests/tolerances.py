@@ -124,3 +124,11 @@ RTOL_DECREMENT_CLOSED_FORM = 1e-10
 #: service benchmark: 9.2e-14 C on a mean of ~36 C (2.6e-15 relative), 1.7e-15 C on a std of
 #: ~0.09 C (1.9e-14 relative).
 RTOL_SMOOTHED_MEAN_IDENTITY = 1e-12
+
+#: The same terms summed in another order: the compiled full passes (aqf._lockstep) sum
+#: sequentially in sample order where the one-by-one path lets numpy (pairwise) or BLAS
+#: sum. A sequential sum of K terms is within (K - 1) u sum |terms| of the exact sum
+#: (u = 1.1e-16), pairwise and BLAS within less: for K <= 1200 (300 samples, four window
+#: components each) the two differ by at most 2.7e-13 of the sum of the terms' magnitudes
+#: (the bound the tests hold them to, with headroom; measured: 1e-15 relative at N = 288).
+RTOL_SUM_ORDER = 1e-12
