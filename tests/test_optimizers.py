@@ -1,6 +1,9 @@
 """The small steps of the local optimizer (aqf.optimizers) in Python floats against the numpy
-expressions and LAPACK calls they replace: bit for bit where they feed the iterate, within a
-stated tolerance where they are only compared with tolerances (the decrement, the Cholesky test)."""
+expressions and LAPACK calls they replace: bit for bit where they feed the iterate and numpy
+computes them itself (the box, the norm), within a stated tolerance where they stand in for
+a BLAS kernel whose order of operations is the library's own (the 2 x 2 solve: the same
+bits as this machine's OpenBLAS, a rounding apart elsewhere) or are only compared with
+tolerances (the decrement, the Cholesky test)."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import pytest
 
 from aqf import optimizers
 from aqf.optimizers import _Box, _norm, _solve2, newton_decrement, positive_definite, solve
-from tolerances import RTOL_DECREMENT_CLOSED_FORM
+from tolerances import RTOL_DECREMENT_CLOSED_FORM, ULPS_SOLVE_2X2
 
 
 def _random_systems(rng, count):
@@ -19,14 +22,20 @@ def _random_systems(rng, count):
         yield A * 10 ** rng.uniform(-6, 6), rng.standard_normal(2) * 10 ** rng.uniform(-12, 3)
 
 
-def test_the_2x2_solve_is_lapacks_bit_for_bit():
+def test_the_2x2_solve_is_lapacks_to_rounding():
+    """Within the forward-error bound of LU with partial pivoting, ULPS_SOLVE_2X2 eps cond(A)
+    |x|, of np.linalg.solve: both are the same LU (the pivot, the multiplier by the pivot's
+    reciprocal, the right-hand side's updates fused as OpenBLAS fuses them here), so on
+    this machine they agree bit for bit; a BLAS that does not fuse them is a rounding apart."""
     rng = np.random.default_rng(20261214)
     emulated = 0
     for A, b in _random_systems(rng, 20000):
         x = _solve2(A.tolist(), b.tolist())
         if x is not None:
             emulated += 1
-            assert x == np.linalg.solve(A, b).tolist(), (A, b)
+            expected = np.linalg.solve(A, b)
+            bound = ULPS_SOLVE_2X2 * np.finfo(float).eps * np.linalg.cond(A) * np.max(np.abs(expected))
+            assert np.max(np.abs(np.array(x) - expected)) <= bound, (A, b)
     assert emulated == 20000
 
 

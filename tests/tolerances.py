@@ -132,3 +132,23 @@ RTOL_SMOOTHED_MEAN_IDENTITY = 1e-12
 #: components each) the two differ by at most 2.7e-13 of the sum of the terms' magnitudes
 #: (the bound the tests hold them to, with headroom; measured: 1e-15 relative at N = 288).
 RTOL_SUM_ORDER = 1e-12
+
+#: A seeded fit against its record (tests/test_fit_recorded.py), recorded on one machine
+#: from an earlier order of the filter's sums. The optimizer stops where the Gauss-Newton or
+#: Fisher decrement falls below tol = 1e-10: rounding of ~1e-13 in J moves that point by
+#: measured at most 2.7e-9 relative in theta over the 297 fits (the compiled full pass's sums
+#: in sample order against numpy's pairwise sums). 1e-7 leaves room for another BLAS and is
+#: far below what one optimizer step more or less moves (>= 1e-5).
+RTOL_RECORDED_THETA = 1e-7
+#: J at the fit's theta: the rounding of its sums (measured 5.7e-14).
+RTOL_RECORDED_OBJECTIVE = 1e-11
+#: The covariance (relative to sd_i sd_j) and the standard errors: central differences of
+#: the analytic gradient at a theta moved by RTOL_RECORDED_THETA amplify it by ~1/step
+#: (measured: 1.2e-4 for an off-diagonal element, 3.4e-5 for an SE).
+RTOL_RECORDED_COVARIANCE = 1e-3
+#: |dJ/dtheta| at the stopping point: a residual near zero, as sensitive as the stopping
+#: point itself (measured 2.2e-4 relative).
+RTOL_RECORDED_GRADIENT_NORM = 1e-2
+#: The optimizer's 2 x 2 solve in floats against np.linalg.solve: a few roundings of the
+#: same LU (two products, two updates, two divisions), amplified by cond(A) at most.
+ULPS_SOLVE_2X2 = 8

@@ -1,4 +1,4 @@
-"""Seeded fits whose every :class:`aqf.FitResult` field is recorded, to hold a fit's result bits fixed.
+"""Seeded fits whose every :class:`aqf.FitResult` field is recorded, to hold a fit's result fixed.
 
 :data:`CASES` covers the paths of a fit: the AQF and the MLE, R known and estimated, the
 paper's and the "auto" prior, missing samples, the scale fallback (about 8 % of the
@@ -9,9 +9,11 @@ exactly when their records are equal.
 
     python -m tests.reference.fit_cases      # writes tests/data/fit_results.json
 
-records the fits of the code it runs on; tests/test_fit_bits.py compares the code under
-test with that file. The file in the repository was recorded from the code before the
-fit's own steps were shortened (docs/performance.md, "The fit outside its passes").
+records the fits of the code it runs on; tests/test_fit_recorded.py compares the code under
+test with that file (the fit's decisions exactly, its numbers within rounding). The file in
+the repository was recorded from the code before the fit's own steps were shortened
+(docs/performance.md, "The fit outside its passes"), on which that code equalled it bit for
+bit.
 """
 
 from __future__ import annotations
