@@ -285,10 +285,28 @@ class ScanFits(NamedTuple):
     """theta_d and its filter pass per candidate."""
 
 
-def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
-              tz: str | tzinfo | None = None) -> ScanFits:  # fmt: skip
-    """The MLE fit without a step and the refit and statistic of each candidate midnight
-    (module docstring, "The scan"); the arguments are those of :func:`scan_steps`."""
+class _Design(NamedTuple):
+    """A series on its local calendar with the step regressors of its candidate midnights."""
+
+    problem: Problem
+    """The model with the prior of :func:`aqf.estimate` resolved on the series."""
+    z: np.ndarray
+    day_list: list[date]
+    first_days: list[int]
+    X: np.ndarray
+    """(M, N) the step regressors, NaN where z is missing."""
+    models_X: list[ParametrisedModel]
+    """The model with each regressor's prior mean x0bar(X_k) (module docstring)."""
+
+    def filter_pass(self, theta) -> _Pass:
+        """The innovations of z and of every regressor at theta."""
+        return _filter_pass(self.problem, self.models_X, self.X, np.asarray(theta, dtype=float))
+
+
+def design(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
+           tz: str | tzinfo | None = None) -> _Design:  # fmt: skip
+    """The candidate midnights of ``z`` and their step regressors; the arguments are those of
+    :func:`scan_steps`."""
     if not model.constant_mean:
         raise InputError("the step scan needs a constant daily mean: a model without drift", field="model")
     if not isinstance(start, datetime):
@@ -298,30 +316,39 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
         raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
     problem = prepare(model, z, purpose="estimate")
     zz = problem.z[:, 0]
-    N = zz.shape[0]
-    dates = local_dates(start, tau, N, resolve_zone(start, tz))
+    dates = local_dates(start, tau, zz.shape[0], resolve_zone(start, tz))
     day_list = sorted(set(dates))
     position = {d: i for i, d in enumerate(day_list)}
     day_index = np.array([position[d] for d in dates])
     observed = np.isfinite(zz)
     first_days = _candidates(day_index, observed, len(day_list))
-    theta_0 = identify(model, zz, method="mle").theta
     X = _regressors(day_index, first_days)
     X[:, ~observed] = np.nan
-    if not first_days:
-        return ScanFits(model, zz, start, tau, tz, day_list, [], X, theta_0, None, np.zeros(0), [])
     x0bar_z = problem.model.x0bar
     models_X = [replace(problem.model, x0bar=x0bar_z - prepare(model, zz - x, purpose="estimate").model.x0bar)
                 for x in X]  # fmt: skip
-    at_0 = _filter_pass(problem, models_X, X, theta_0)
+    return _Design(problem, zz, day_list, first_days, X, models_X)
+
+
+def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
+              tz: str | tzinfo | None = None) -> ScanFits:  # fmt: skip
+    """The MLE fit without a step and the refit and statistic of each candidate midnight
+    (module docstring, "The scan"); the arguments are those of :func:`scan_steps`."""
+    d = design(model, z, start=start, tau=tau, tz=tz)
+    zz, X, first_days = d.z, d.X, d.first_days
+    tau = float(model.tau if tau is None else tau)
+    theta_0 = identify(model, zz, method="mle").theta
+    if not first_days:
+        return ScanFits(model, zz, start, tau, tz, d.day_list, [], X, theta_0, None, np.zeros(0), [])
+    at_0 = d.filter_pass(theta_0)
     statistics, refits = np.empty(len(first_days)), []
     for k in range(len(first_days)):
         delta_0 = at_0.gls([k]).delta
         theta_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle").theta
-        at_k = _filter_pass(problem, models_X, X, theta_k)
+        at_k = d.filter_pass(theta_k)
         statistics[k] = 2.0 * (at_k.gls([k]).loglike - at_0.loglike)
         refits.append((theta_k, at_k))
-    return ScanFits(model, zz, start, tau, tz, day_list, first_days, X, theta_0, at_0, statistics, refits)
+    return ScanFits(model, zz, start, tau, tz, d.day_list, first_days, X, theta_0, at_0, statistics, refits)
 
 
 def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1) -> StepScan:
