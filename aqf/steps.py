@@ -72,14 +72,14 @@ import numpy as np
 from scipy.special import ndtri
 
 from .days import DayRow, local_dates, resolve_zone
-from .errors import InputError
+from .errors import InputError, ParameterDomainError
 from .estimate import estimate
 from .functional import Problem, loglikelihood_from_run, prepare, run_filter
 from .identify import identify
 from .lqg import ParametrisedModel
 
 __all__ = [
-    "FALSE_STEP_RATE", "NULL_DRAWS", "ScanFits", "Step", "StepScan", "decide", "scan_fits", "scan_steps",
+    "FALSE_STEP_RATE", "NULL_DRAWS", "REFITS", "ScanFits", "Step", "StepScan", "decide", "scan_fits", "scan_steps",
     "step_threshold",
 ]  # fmt: skip
 
@@ -91,6 +91,8 @@ NULL_DRAWS = 100_000
 NULL_SEED = 20261214
 #: Draws per block (memory: block x candidates doubles).
 _NULL_BLOCK = 10_000
+#: The refit routes of :func:`scan_fits`.
+REFITS = ("best", "all")
 #: The normal 97.5 % point: a step's 95 % interval is size +- Z95 std.
 Z95 = float(ndtri(0.975))
 
@@ -125,7 +127,8 @@ class StepScan:
     theta : theta of the chosen model (theta_0 without a step).
     theta_constant : theta_0, the MLE without a step.
     candidates : the first local day after each candidate midnight.
-    statistics : (M,) LR_d of each candidate (its own theta refitted).
+    scores : (M,) t_d^2 of each candidate at theta_0 (the score statistics).
+    statistics : (M,) LR_d of the refitted candidate(s) (theta refitted), NaN at the others.
     threshold : c, the statistic a step must exceed.
     false_step_rate : the nominal family-wise rate c was set to.
     """
@@ -135,6 +138,7 @@ class StepScan:
     theta: np.ndarray
     theta_constant: np.ndarray
     candidates: tuple[date, ...]
+    scores: np.ndarray
     statistics: np.ndarray
     threshold: float
     false_step_rate: float
@@ -169,6 +173,11 @@ class _Pass(NamedTuple):
         cov = np.linalg.inv(info)
         delta = cov @ score
         return _Gls(delta, cov, self.loglike + 0.5 * float(score @ delta))
+
+    def scores(self) -> np.ndarray:
+        """(M,) t_d^2 = s_d^2 / I_dd: each midnight's 2 (log L(delta_hat_d) - log L(0)) at this theta."""
+        score = (self.r_X / self.B) @ self.r_z
+        return score**2 / np.sum(self.r_X**2 / self.B, axis=1)
 
 
 def _regressors(day_index: np.ndarray, first_days: list[int]) -> np.ndarray:
@@ -234,7 +243,7 @@ def _candidates(day_index: np.ndarray, observed: np.ndarray, n_days: int) -> lis
 
 def scan_steps(
     model: ParametrisedModel, z, *, start: datetime, tau: float | None = None, tz: str | tzinfo | None = None,
-    false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1,
+    false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1, theta_start=None,
 ) -> StepScan:  # fmt: skip
     """Scan the local midnights of ``z`` for steps of the daily mean (module docstring).
 
@@ -247,6 +256,9 @@ def scan_steps(
     tz : IANA zone (or tzinfo) of the local days; default the offset of ``start``.
     false_step_rate : the family-wise false-step rate per series of the threshold.
     max_steps : the most steps admitted (forward selection beyond the first).
+    theta_start : a start of the MLE without a step, e.g. the caller's own fit of ``z``:
+        Fisher scoring runs from it without the start search (a start outside the MLE's
+        bounds is ignored).
 
     Returns
     -------
@@ -262,7 +274,7 @@ def scan_steps(
         and whatever :func:`aqf.identify` raises for the series (too short, unobservable).
     """
     _check_options(false_step_rate, max_steps)
-    return decide(scan_fits(model, z, start=start, tau=tau, tz=tz), false_step_rate, max_steps)
+    return decide(scan_fits(model, z, start=start, tau=tau, tz=tz, theta_start=theta_start), false_step_rate, max_steps)
 
 
 class ScanFits(NamedTuple):
@@ -280,9 +292,12 @@ class ScanFits(NamedTuple):
     """(M, N) the step regressors, NaN where z is missing."""
     theta_0: np.ndarray
     at_0: _Pass | None
+    scores: np.ndarray
+    """(M,) t_d^2 at theta_0, the score statistic of each candidate."""
     statistics: np.ndarray
-    refits: list[tuple[np.ndarray, _Pass]]
-    """theta_d and its filter pass per candidate."""
+    """(M,) LR_d of the refitted candidates, NaN at the others."""
+    refits: dict[int, tuple[np.ndarray, _Pass]]
+    """theta_d and its filter pass per refitted candidate."""
 
 
 class _Design(NamedTuple):
@@ -331,24 +346,45 @@ def design(model: ParametrisedModel, z, *, start: datetime, tau: float | None = 
 
 
 def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
-              tz: str | tzinfo | None = None) -> ScanFits:  # fmt: skip
-    """The MLE fit without a step and the refit and statistic of each candidate midnight
-    (module docstring, "The scan"); the arguments are those of :func:`scan_steps`."""
+              tz: str | tzinfo | None = None, theta_start=None, refit: str = "best") -> ScanFits:  # fmt: skip
+    """The MLE fit without a step, every candidate's score statistic and the refits of
+    ``refit`` (module docstring, "The scan"); the other arguments are those of
+    :func:`scan_steps`.
+
+    refit : "best": theta refitted at the midnight of the largest score statistic only
+        (what :func:`scan_steps` does); "all": at every candidate midnight (the scan's
+        former route, kept for the Monte Carlo that compares the two).
+    """
+    if refit not in REFITS:
+        raise InputError(f"refit must be one of {REFITS}, got {refit!r}", field="refit")
     d = design(model, z, start=start, tau=tau, tz=tz)
     zz, X, first_days = d.z, d.X, d.first_days
     tau = float(model.tau if tau is None else tau)
-    theta_0 = identify(model, zz, method="mle").theta
+    theta_0 = _constant_mle(model, zz, theta_start)
     if not first_days:
-        return ScanFits(model, zz, start, tau, tz, d.day_list, [], X, theta_0, None, np.zeros(0), [])
+        return ScanFits(model, zz, start, tau, tz, d.day_list, [], X, theta_0, None, np.zeros(0), np.zeros(0), {})
     at_0 = d.filter_pass(theta_0)
-    statistics, refits = np.empty(len(first_days)), []
-    for k in range(len(first_days)):
+    scores = at_0.scores()
+    statistics, refits = np.full(len(first_days), np.nan), {}
+    for k in range(len(first_days)) if refit == "all" else [int(np.argmax(scores))]:
         delta_0 = at_0.gls([k]).delta
         theta_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle").theta
         at_k = d.filter_pass(theta_k)
         statistics[k] = 2.0 * (at_k.gls([k]).loglike - at_0.loglike)
-        refits.append((theta_k, at_k))
-    return ScanFits(model, zz, start, tau, tz, d.day_list, first_days, X, theta_0, at_0, statistics, refits)
+        refits[k] = (theta_k, at_k)
+    return ScanFits(model, zz, start, tau, tz, d.day_list, first_days, X, theta_0, at_0, scores, statistics, refits)
+
+
+def _constant_mle(model: ParametrisedModel, z: np.ndarray, theta_start) -> np.ndarray:
+    """theta_0: the MLE without a step, by Fisher scoring from ``theta_start`` when given and
+    inside the MLE's bounds (a fit of the caller's), else from the start search."""
+    if theta_start is not None:
+        try:
+            return identify(model, z, np.asarray(theta_start, dtype=float), method="mle", search=None).theta
+        except ParameterDomainError as e:
+            if e.field != "theta0":
+                raise
+    return identify(model, z, method="mle").theta
 
 
 def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1) -> StepScan:
@@ -364,15 +400,15 @@ def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: 
     no_step = _Gls(np.zeros(0), np.zeros((0, 0)), math.nan)
     if not fits.first_days:
         return StepScan((), _rows_with_steps(rows(theta_0, zz), [], no_step, np.zeros(0)), theta_0, theta_0, (),
-                        np.zeros(0), math.inf, float(false_step_rate))  # fmt: skip
+                        np.zeros(0), np.zeros(0), math.inf, float(false_step_rate))  # fmt: skip
     at_0 = fits.at_0
     info = (at_0.r_X / at_0.B) @ at_0.r_X.T
     scale = 1.0 / np.sqrt(np.diag(info))
     threshold = step_threshold(info * np.outer(scale, scale), false_step_rate)
-    best = int(np.argmax(fits.statistics))
+    best = max(fits.refits, key=lambda k: fits.statistics[k])
     if not fits.statistics[best] > threshold:
         return StepScan((), _rows_with_steps(rows(theta_0, zz), [], no_step, np.zeros(0)), theta_0, theta_0,
-                        candidates, fits.statistics, threshold, float(false_step_rate))  # fmt: skip
+                        candidates, fits.scores, fits.statistics, threshold, float(false_step_rate))  # fmt: skip
     theta, at = fits.refits[best]
     chosen, lr = _forward([best], [float(fits.statistics[best])], at, threshold, max_steps)
     fit = at.gls(chosen)
@@ -380,7 +416,8 @@ def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: 
                   for i, k in enumerate(chosen))  # fmt: skip
     corrected = zz - fit.delta @ np.nan_to_num(fits.X[chosen])
     days = _rows_with_steps(rows(theta, corrected), [fits.first_days[k] for k in chosen], fit, at.level_X[chosen])
-    return StepScan(steps, days, theta, theta_0, candidates, fits.statistics, threshold, float(false_step_rate))
+    return StepScan(steps, days, theta, theta_0, candidates, fits.scores, fits.statistics, threshold,
+                    float(false_step_rate))  # fmt: skip
 
 
 def _forward(chosen: list[int], lr: list[float], at: _Pass, threshold: float, max_steps: int):

@@ -21,7 +21,7 @@ from scipy.special import chdtri
 import aqf
 from aqf.steps import NULL_DRAWS, step_threshold
 from constants import N_DAY, THETA_TRUE, U_STAR
-from tolerances import RTOL_FLAT_PRIOR_VS_GLS, RTOL_LOGLIK_STATSMODELS, THRESHOLD_QUANTILE_ATOL
+from tolerances import RTOL_FLAT_PRIOR_VS_GLS, RTOL_LOGLIK_STATSMODELS, RTOL_MLE_STARTS, THRESHOLD_QUANTILE_ATOL
 
 START = datetime(2026, 3, 1, tzinfo=timezone.utc)
 BERLIN = ZoneInfo("Europe/Berlin")
@@ -196,3 +196,47 @@ def test_a_naive_start_counts_wall_clock_days():
     z = _week(days=2, first_day=1, step=1.0)
     scan = aqf.scan_steps(aqf.Drcm4(), z, start=datetime(2026, 3, 1, 12, 0) - timedelta(hours=12))
     assert scan.candidates == (date(2026, 3, 2),) and [s.date for s in scan.steps] == [date(2026, 3, 2)]
+
+
+def test_the_score_statistics_are_the_likelihood_ratios_at_theta_0(scanned):
+    """t_d^2 = 2 (log L of z - delta_hat_d x_d - log L of z), both by statsmodels at theta_0
+    with the step as a flat state (its estimate and the corrected series' likelihood)."""
+    z, scan = scanned
+    constant = _statsmodels(z, scan.theta_constant).loglike()
+    for k, first in enumerate(scan.candidates):
+        x = np.zeros(z.shape[0])
+        x[(first - START.date()).days * N_DAY :] = 1.0
+        size = _statsmodels(z, scan.theta_constant, x).smooth().smoothed_state[4, -1]
+        corrected = _statsmodels(z - size * x, scan.theta_constant).loglike()
+        tol = 2.0 * RTOL_LOGLIK_STATSMODELS * (abs(corrected) + abs(constant)) + RTOL_FLAT_PRIOR_VS_GLS * scan.scores[k]
+        assert scan.scores[k] == pytest.approx(2.0 * (corrected - constant), abs=tol)
+
+
+def test_one_refit_at_the_best_score_decides_as_refits_at_every_midnight(scanned):
+    z, scan = scanned
+    every = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="all")
+    k = int(np.argmax(scan.scores))
+    assert np.isnan(np.delete(scan.statistics, k)).all() and int(np.nanargmax(every.statistics)) == k
+    assert scan.statistics[k] == every.statistics[k]
+    assert aqf.steps.decide(every).steps == scan.steps
+
+
+def test_a_start_at_the_callers_fit_reaches_the_same_mle(scanned):
+    z, scan = scanned
+    aqf_fit = aqf.identify(aqf.Drcm4(), z)
+    started = aqf.scan_steps(aqf.Drcm4(), z, start=START, theta_start=aqf_fit.theta)
+    np.testing.assert_allclose(started.theta_constant, scan.theta_constant, rtol=RTOL_MLE_STARTS)
+    assert [s.date for s in started.steps] == [s.date for s in scan.steps]
+    np.testing.assert_allclose(started.steps[0].size, scan.steps[0].size, rtol=RTOL_MLE_STARTS)
+
+
+def test_a_start_outside_the_bounds_is_ignored(scanned):
+    z, scan = scanned
+    outside = aqf.scan_steps(aqf.Drcm4(), z, start=START, theta_start=(5.0, 0.3))
+    np.testing.assert_array_equal(outside.theta_constant, scan.theta_constant)
+
+
+def test_an_unknown_refit_route_names_its_field():
+    with pytest.raises(aqf.InputError) as err:
+        aqf.steps.scan_fits(aqf.Drcm4(), _week(days=2, first_day=1), start=START, refit="some")
+    assert err.value.field == "refit"

@@ -101,6 +101,13 @@ SCALE_ROOT_LOG_TOL = 1e-4
 #: 0.027 at 6.96); 0.1 is four of them.
 THRESHOLD_QUANTILE_ATOL = 0.1
 
+#: The MLE of a week (Fisher scoring to identify's tol = 1e-10 on the objective) reached from
+#: two starts (the start search's best candidate, the AQF fit): where the likelihood is flat
+#: the stopping points differ at the square root of that tolerance; measured 2.5e-5 to
+#: 1.0e-4 relative in theta on the step weeks of seeds 1, 2, 3, 5, about 1e-3 of theta's
+#: standard error; 1e-3 leaves margin while a start that led to another optimum misses by far more.
+RTOL_MLE_STARTS = 1e-3
+
 #: Epoch seconds read from an RFC 3339 or local time with a decimal fraction vs the exact
 #: rational value of the text: the fraction's digits (at most nine) are summed in float64
 #: (below 1e-15 s of error, so 1e-14 s covers it), the sum is added to the whole seconds and

@@ -82,14 +82,15 @@ def stored_result(store: Any, job: dict[str, Any], series: dict[str, Any] | None
     return join_result(summary, result_arrays(series, config["config"], summary))
 
 
-def _step_scan(model: aqf.Drcm, z: np.ndarray, est: aqf.Estimate, start: Any, interval: float,
-               timezone: str | None) -> aqf.StepScan | None:
+def _step_scan(model: aqf.Drcm, z: np.ndarray, fit: aqf.FitResult, est: aqf.Estimate, start: Any,
+               interval: float, timezone: str | None) -> aqf.StepScan | None:
     """The per-day answers of a series over more than one local day with a constant daily mean:
-    the steps at local midnights (:func:`aqf.scan_steps`, its default 5 % false-step rate);
-    None for one local day or a drifting mean (the rows are then the estimate's)."""
+    the steps at local midnights (:func:`aqf.scan_steps`, its default 5 % false-step rate, its
+    MLE without a step started at the job's fit); None for one local day or a drifting mean
+    (the rows are then the estimate's)."""
     if not model.constant_mean or est.days is None or len(est.days) < 2:
         return None
-    return aqf.scan_steps(model, z, start=start, tau=interval, tz=timezone)
+    return aqf.scan_steps(model, z, start=start, tau=interval, tz=timezone, theta_start=fit.theta)
 
 
 def _full_estimate(model: aqf.Drcm, theta: np.ndarray, z: np.ndarray, start: Any, *, tau: float,
@@ -122,5 +123,5 @@ def _computed(series: dict[str, Any], config: dict[str, Any], start: Any,
     est = estimator(model, fit.theta, z, start, tau=interval, tz=config.get("timezone"))
     return {"fit": fit, "estimate": est, "model": model, "model_arguments": arguments, "fit_options": options,
             "config": config, "start": start, "zone": series.get("zone"), "identification_samples": n_id,
-            "choice": choice, "steps": _step_scan(model, z, est, start, interval, config.get("timezone")),
+            "choice": choice, "steps": _step_scan(model, z, fit, est, start, interval, config.get("timezone")),
             "cosinor": cosinor(z, interval_minutes=interval, period=arguments["period"], start=start).to_json()}

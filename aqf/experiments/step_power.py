@@ -43,13 +43,6 @@ POINTWISE = 3.841458820694124
 STATISTICS = ("oracle", "score", "refit all", "refit best")
 
 
-def _t2(at) -> np.ndarray:
-    """t_d^2 = s_d^2 / I_dd of one filter pass."""
-    score = (at.r_X / at.B) @ at.r_z
-    info_diag = np.sum(at.r_X**2 / at.B, axis=1)
-    return score**2 / info_diag
-
-
 def _threshold(at) -> float:
     import aqf.steps as st
 
@@ -64,13 +57,13 @@ def run_one(seed: int, scenario: str) -> dict:
     import aqf.steps as st
 
     z, _ = simulate_week(seed, scenario)
-    fits = st.scan_fits(aqf.Drcm4(), z, start=START)
+    fits = st.scan_fits(aqf.Drcm4(), z, start=START, refit="all")
     at_true = st.design(aqf.Drcm4(), z, start=START).filter_pass(THETA_TRUE)
-    score = _t2(fits.at_0)
+    score = fits.scores
     best = int(np.argmax(score))
     refit_best = np.full_like(score, -np.inf)
     refit_best[best] = fits.statistics[best]
-    stats = {"oracle": (_t2(at_true), _threshold(at_true)), "score": (score, _threshold(fits.at_0)),
+    stats = {"oracle": (at_true.scores(), _threshold(at_true)), "score": (score, _threshold(fits.at_0)),
              "refit all": (fits.statistics, _threshold(fits.at_0)),
              "refit best": (refit_best, _threshold(fits.at_0))}  # fmt: skip
     out = {"theta_0": fits.theta_0.tolist(), "theta_true_midnight": fits.refits[TRUE_MIDNIGHT][0].tolist()}
