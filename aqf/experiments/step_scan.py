@@ -5,6 +5,7 @@ u* + 0.3 C from day 4 on in the "step" scenario, u* = 36 throughout in the "stea
 seeds 0..R-1), and steady series of other lengths (``--lengths``, days; seeds from 2000
 on, ``--length-replications`` each), each answered by
 ``aqf.scan_steps(aqf.Drcm4(), z, start=2026-03-01 00:00 UTC)`` at its default threshold
+(``--refit all``: theta refitted at every midnight, the scan's former route)
 (a 5 % family-wise false-step rate per series) and, for the weeks, at the other
 ``--rates`` as well (the same fits, :func:`aqf.steps.scan_fits`, decided at each rate by
 :func:`aqf.steps.decide`, which is what ``scan_steps`` does). The CPU time is that of
@@ -58,14 +59,14 @@ def _answer(scan, truth: np.ndarray, step_day: int | None) -> dict:
     }  # fmt: skip
 
 
-def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...]) -> dict:
+def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "best") -> dict:
     """The scan of one series at each false-step rate, and its CPU seconds at the first."""
     import aqf
 
     z, truth = _series(seed, scenario, days)
     step_day = 3 if scenario == "step" else None
     t0 = time.process_time()
-    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START)
+    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit=refit)
     out = {}
     for i, rate in enumerate(rates):
         out[rate] = _answer(aqf.steps.decide(fits, rate), truth, step_day)
@@ -100,6 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--length-replications", type=int, default=100)
     ap.add_argument("--rates", type=float, nargs="+", default=[0.05, 0.10, 0.20],
                     help="false-step rates of the weeks (the first, the default, also for the other lengths)")
+    ap.add_argument("--refit", choices=["best", "all"], default="best",
+                    help="theta refitted at the best score's midnight (the library's route) or at every midnight")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args(argv)
@@ -107,7 +110,7 @@ def main(argv=None) -> int:
     groups = [("step", DAYS, range(args.replications), rates), ("steady", DAYS, range(args.replications), rates)]
     groups += [("steady", d, range(LENGTH_SEED0, LENGTH_SEED0 + args.length_replications), rates[:1])
                for d in args.lengths]  # fmt: skip
-    tasks = [(s, scenario, days, rs) for scenario, days, seeds, rs in groups for s in seeds]
+    tasks = [(s, scenario, days, rs, args.refit) for scenario, days, seeds, rs in groups for s in seeds]
     results = iter(_run(tasks, args.jobs))
     header = ["series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
               "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
