@@ -17,7 +17,7 @@ from .errors import (
     SeriesTooShortError,
     UnobservableError,
 )
-from .compare import Candidate, Comparison, compare
+from .compare import Candidate, Comparison, WithSteps, compare
 from .days import DayRow
 from .estimate import Estimate, EstimateSummary, Whiteness, estimate, estimate_summary
 from .functional import (
@@ -64,6 +64,7 @@ __all__ = [
     "estimate",
     "estimate_summary",
     "compare",
+    "WithSteps",
     "Comparison",
     "Candidate",
     "DayRow",

@@ -75,11 +75,12 @@ from .days import DayRow, local_dates, resolve_zone
 from .errors import InputError, ParameterDomainError
 from .estimate import estimate
 from .functional import Problem, loglikelihood_from_run, prepare, run_filter
-from .identify import identify
+from .identify import FitResult, identify
 from .lqg import ParametrisedModel
 
 __all__ = [
-    "FALSE_STEP_RATE", "NULL_DRAWS", "REFITS", "ScanFits", "Step", "StepScan", "decide", "scan_fits", "scan_steps",
+    "FALSE_STEP_RATE", "NULL_DRAWS", "REFITS", "FittedSteps", "ScanFits", "Step", "StepScan", "decide",
+    "fitted_steps", "scan_fits", "scan_steps",
     "step_threshold",
 ]  # fmt: skip
 
@@ -296,8 +297,8 @@ class ScanFits(NamedTuple):
     """(M,) t_d^2 at theta_0, the score statistic of each candidate."""
     statistics: np.ndarray
     """(M,) LR_d of the refitted candidates, NaN at the others."""
-    refits: dict[int, tuple[np.ndarray, _Pass]]
-    """theta_d and its filter pass per refitted candidate."""
+    refits: dict[int, tuple[FitResult, _Pass]]
+    """The MLE refit (its theta_d) and its filter pass per refitted candidate."""
 
 
 class _Design(NamedTuple):
@@ -368,10 +369,10 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
     statistics, refits = np.full(len(first_days), np.nan), {}
     for k in range(len(first_days)) if refit == "all" else [int(np.argmax(scores))]:
         delta_0 = at_0.gls([k]).delta
-        theta_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle").theta
-        at_k = d.filter_pass(theta_k)
+        fit_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle")
+        at_k = d.filter_pass(fit_k.theta)
         statistics[k] = 2.0 * (at_k.gls([k]).loglike - at_0.loglike)
-        refits[k] = (theta_k, at_k)
+        refits[k] = (fit_k, at_k)
     return ScanFits(model, zz, start, tau, tz, d.day_list, first_days, X, theta_0, at_0, scores, statistics, refits)
 
 
@@ -409,15 +410,37 @@ def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: 
     if not fits.statistics[best] > threshold:
         return StepScan((), _rows_with_steps(rows(theta_0, zz), [], no_step, np.zeros(0)), theta_0, theta_0,
                         candidates, fits.scores, fits.statistics, threshold, float(false_step_rate))  # fmt: skip
-    theta, at = fits.refits[best]
+    found = fitted_steps(fits, threshold, max_steps)
+    theta = found.fit.theta
+    days = _rows_with_steps(rows(theta, found.corrected), found.first_days, found.gls, found.level_X)
+    return StepScan(found.steps, days, theta, theta_0, candidates, fits.scores, fits.statistics, threshold,
+                    float(false_step_rate))  # fmt: skip
+
+
+class FittedSteps(NamedTuple):
+    """The steps of the best refitted midnight and of the forward selection after it."""
+
+    fit: FitResult
+    """The MLE refit of theta at the best midnight (theta of the model with the steps)."""
+    steps: tuple[Step, ...]
+    corrected: np.ndarray
+    """z - X delta_hat: the series with the steps taken out."""
+    first_days: list[int]
+    gls: _Gls
+    level_X: np.ndarray
+
+
+def fitted_steps(fits: ScanFits, threshold: float, max_steps: int = 1) -> FittedSteps:
+    """The refitted midnight of the largest LR, with further midnights added while one's LR
+    exceeds ``threshold`` (up to ``max_steps``); the fits must have a candidate."""
+    best = max(fits.refits, key=lambda k: fits.statistics[k])
+    fit_best, at = fits.refits[best]
     chosen, lr = _forward([best], [float(fits.statistics[best])], at, threshold, max_steps)
     fit = at.gls(chosen)
     steps = tuple(Step(fits.day_list[fits.first_days[k]], float(fit.delta[i]), float(math.sqrt(fit.cov[i, i])), lr[i])
                   for i, k in enumerate(chosen))  # fmt: skip
-    corrected = zz - fit.delta @ np.nan_to_num(fits.X[chosen])
-    days = _rows_with_steps(rows(theta, corrected), [fits.first_days[k] for k in chosen], fit, at.level_X[chosen])
-    return StepScan(steps, days, theta, theta_0, candidates, fits.scores, fits.statistics, threshold,
-                    float(false_step_rate))  # fmt: skip
+    corrected = fits.z - fit.delta @ np.nan_to_num(fits.X[chosen])
+    return FittedSteps(fit_best, steps, corrected, [fits.first_days[k] for k in chosen], fit, at.level_X[chosen])
 
 
 def _forward(chosen: list[int], lr: list[float], at: _Pass, threshold: float, max_steps: int):

@@ -8,12 +8,14 @@ with a clear second harmonic and a week without one.
 from __future__ import annotations
 
 import math
+from datetime import date, datetime, timezone
 
 import numpy as np
 import pytest
 
 import aqf
 from constants import N_DAY, THETA_TRUE, U_STAR
+from tolerances import RTOL_EXACT_ALGEBRA
 
 SEED = 20261216
 
@@ -43,4 +45,37 @@ def test_compare_chooses_the_number_of_harmonics(amplitude2, expected):
 def test_compare_needs_a_model():
     with pytest.raises(aqf.InputError) as err:
         aqf.compare([], _week(0.0)[:300])
+    assert err.value.field == "models"
+
+
+def _step_week(step: float, seed: int = SEED) -> np.ndarray:
+    z = aqf.simulate(aqf.Drcm4(u_star=U_STAR), THETA_TRUE, 7 * N_DAY, seed=seed)
+    z[3 * N_DAY :] += step
+    return z
+
+
+@pytest.mark.parametrize("step,chosen", [(0.5, 1), (0.0, 0)])
+def test_compare_with_a_step_candidate_scores_the_series_without_its_steps(step, chosen):
+    """The step candidate's log L is that of z - size x at its theta (x recomputed: 1 from the
+    step's local day on), k counts its step; the step is chosen where there is one."""
+    z = _step_week(step)
+    start = datetime(2026, 3, 1, tzinfo=timezone.utc)
+    cmp = aqf.compare([aqf.Drcm(harmonics=1), aqf.WithSteps(aqf.Drcm4(), start)], z)
+    with_steps = cmp.candidates[1]
+    [s] = with_steps.steps
+    x = (np.arange(z.size) >= (s.date - start.date()).days * N_DAY).astype(float)
+    ll = aqf.loglikelihood(aqf.Drcm4(), with_steps.fit.theta, z - s.size * x, gradient=False)
+    assert with_steps.loglike == pytest.approx(ll.value, rel=RTOL_EXACT_ALGEBRA)
+    assert with_steps.n_parameters == len(with_steps.fit.theta) + 4 + 1
+    assert with_steps.bic == pytest.approx(-2 * ll.value + with_steps.n_parameters * math.log(z.size), rel=1e-15)
+    assert 0.0 <= with_steps.whiteness_p <= 1.0 and cmp.candidates[0].steps == ()
+    assert cmp.best == chosen
+    if step:
+        assert s.date == date(2026, 3, 4) and s.interval[0] < step < s.interval[1]
+
+
+def test_a_step_candidate_needs_a_midnight():
+    start = datetime(2026, 3, 1, tzinfo=timezone.utc)
+    with pytest.raises(aqf.InputError) as err:
+        aqf.compare([aqf.WithSteps(aqf.Drcm4(), start)], _week(0.0)[:N_DAY])
     assert err.value.field == "models"

@@ -10,7 +10,10 @@ null law at that theta, :func:`aqf.steps.step_threshold`):
   Fisher information of a Gaussian model is block-diagonal between the mean's delta and
   the covariance's theta, so the efficient score statistic of delta_d is t_d^2);
 * "refit all": LR_d with theta refitted per midnight (:func:`aqf.steps.scan_fits`);
-* "refit best": the LR of the score's best midnight only (one refit).
+* "refit best": the LR of the score's best midnight only (one refit);
+* "wald best": at that midnight's refitted theta_k, t_k^2 = 2 (log L_k(theta_k, delta_hat)
+  - log L_0(theta_k)) (the GLS statistic at theta_k: the LR with theta held at theta_k on
+  both sides, so not above the LR, whose null side is the maximum over theta).
 
 Per statistic: "pointwise": the true midnight's statistic exceeds 3.84 (its own 95 %
 interval excludes 0, the midnight known); "max-scan": the largest statistic is at the
@@ -40,7 +43,7 @@ TRUE_MIDNIGHT = 2
 LAW_DRAWS = 200_000
 #: The chi-square(1) 95 % point: a pointwise 95 % interval excludes 0.
 POINTWISE = 3.841458820694124
-STATISTICS = ("oracle", "score", "refit all", "refit best")
+STATISTICS = ("oracle", "score", "refit all", "refit best", "wald best")
 
 
 def _threshold(at) -> float:
@@ -63,10 +66,13 @@ def run_one(seed: int, scenario: str) -> dict:
     best = int(np.argmax(score))
     refit_best = np.full_like(score, -np.inf)
     refit_best[best] = fits.statistics[best]
+    wald_best = np.full_like(score, -np.inf)
+    wald_best[best] = fits.refits[best][1].scores()[best]
     stats = {"oracle": (at_true.scores(), _threshold(at_true)), "score": (score, _threshold(fits.at_0)),
              "refit all": (fits.statistics, _threshold(fits.at_0)),
-             "refit best": (refit_best, _threshold(fits.at_0))}  # fmt: skip
-    out = {"theta_0": fits.theta_0.tolist(), "theta_true_midnight": fits.refits[TRUE_MIDNIGHT][0].tolist()}
+             "refit best": (refit_best, _threshold(fits.at_0)),
+             "wald best": (wald_best, _threshold(fits.at_0))}  # fmt: skip
+    out = {"theta_0": fits.theta_0.tolist(), "theta_true_midnight": fits.refits[TRUE_MIDNIGHT][0].theta.tolist()}
     for name, (t2, c) in stats.items():
         top = int(np.argmax(t2))
         out[name] = {"pointwise": bool(score_at(t2, name, fits) > POINTWISE),
@@ -76,8 +82,12 @@ def run_one(seed: int, scenario: str) -> dict:
 
 
 def score_at(t2: np.ndarray, name: str, fits) -> float:
-    """The true midnight's statistic (refit best: its refit, whether or not it is the best)."""
-    return float(fits.statistics[TRUE_MIDNIGHT] if name == "refit best" else t2[TRUE_MIDNIGHT])
+    """The true midnight's statistic (refit best, wald best: its refit, whether or not it is the best)."""
+    if name == "refit best":
+        return float(fits.statistics[TRUE_MIDNIGHT])
+    if name == "wald best":
+        return float(fits.refits[TRUE_MIDNIGHT][1].scores()[TRUE_MIDNIGHT])
+    return float(t2[TRUE_MIDNIGHT])
 
 
 def analytic(seed: int = 0) -> dict:
