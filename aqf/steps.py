@@ -27,13 +27,19 @@ the sums over the measured samples (r_z and B from the same pass as the likeliho
 
 The scan
 --------
-theta_0 is the MLE of the model without a step (:func:`aqf.identify`, method "mle").
-For each candidate midnight d: delta_d at theta_0, theta_d refitted by the MLE on
-z - X_d delta_d (started at theta_0), delta_d profiled again at theta_d, and the
-likelihood-ratio statistic LR_d = 2 (log L_d(theta_d, delta_d) - log L_0(theta_0)). The
-midnight with the largest LR_d is a step when LR_d exceeds the threshold c; with
-``max_steps`` > 1 further midnights are added (theta kept) while the best one's LR
-against the current model exceeds c (forward selection).
+theta_0 is the MLE of the model without a step (:func:`aqf.identify`, method "mle"; from
+``theta_start`` without the start search when the caller has a fit). Each candidate
+midnight d has its score statistic t_d^2 = s_d^2 / I_dd at theta_0 (the Rao score test of
+delta_d = 0 at the null fit; the Gaussian information is block-diagonal between the
+mean's delta and the covariance's theta). At the midnight d* of the largest t_d^2:
+delta at theta_0, theta_d* refitted by the MLE on z - X_d* delta (started at theta_0),
+delta profiled again at theta_d*, and the likelihood-ratio statistic
+LR = 2 (log L(theta_d*, delta) - log L_0(theta_0)); it is a step when it exceeds the
+threshold c. With ``max_steps`` > 1 further midnights are added (theta kept) while the
+best one's LR against the current model exceeds c (forward selection). The one refit
+keeps the power of refits at every midnight (``refit="all"`` of :func:`scan_fits`, the
+former route; docs/accuracy.md, "Per-day answers") at one MLE fit instead of one per
+midnight.
 
 The threshold
 -------------
@@ -44,7 +50,7 @@ max_d t_d^2 under that distribution at theta_0: a family-wise false-step rate pe
 for any number of candidate midnights, gaps and day lengths included (one midnight: the
 chi-square(1) quantile 3.84; six independent ones: 7.0). The quantile is taken over
 :data:`NULL_DRAWS` seeded draws (its standard error about 0.02 at the 95 % point). The
-theta refits make LR_d a little larger than t_d^2, so the realised false-step rate is a
+theta refit makes LR a little larger than t^2, so the realised false-step rate is a
 little above the nominal one: docs/accuracy.md ("Per-day answers") has the measurement.
 
 Per-day rows

@@ -90,8 +90,9 @@ def test_run_job_reports_the_smoother_and_the_days():
     assert [d["date"] for d in res["days"]] == ["2024-03-01", "2024-03-02"]
     assert [d["n_samples"] for d in res["days"]] == [288, 112]
     assert res["days"][0]["change"] is None
-    # a constant daily mean: the rows are the step scan's (the whole series, theta by MLE)
-    scan = aqf.scan_steps(model, z, start=START, tau=5.0)
+    # a constant daily mean: the rows are the step scan's (the whole series, theta by MLE
+    # started at the job's fit)
+    scan = aqf.scan_steps(model, z, start=START, tau=5.0, theta_start=fit.theta)
     assert res["days"][1]["daily_mean"] == pytest.approx(scan.days[1].daily_mean, rel=1e-9)
     assert res["days"][1]["daily_mean_std"] == pytest.approx(scan.days[1].daily_mean_std, rel=1e-9)
     assert res["steps"]["candidates"] == 1 and res["steps"]["false_step_rate"] == 0.05
