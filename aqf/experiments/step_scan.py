@@ -9,7 +9,8 @@ on, ``--length-replications`` each), each answered by
 (a 5 % family-wise false-step rate per series) and, for the weeks, at the other
 ``--rates`` as well (the same fits, :func:`aqf.steps.scan_fits`, decided at each rate by
 :func:`aqf.steps.decide`, which is what ``scan_steps`` does). The CPU time is that of
-the fits and the default decision.
+the fits and the default decision (``--refit both``: both routes from the fits of "all",
+the CPU that of "all" up to each route's default decision).
 
 Per scenario: the per-day mean RMS against the day's u* (over days and seeds), the
 coverage of the per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 %
@@ -59,19 +60,31 @@ def _answer(scan, truth: np.ndarray, step_day: int | None) -> dict:
     }  # fmt: skip
 
 
+def one_refit(fits):
+    """The fits of ``refit="best"`` taken from those of ``refit="all"``: the refit at the best
+    score's midnight depends on theta_0 and that midnight only, so this is that route's fits."""
+    best = int(np.argmax(fits.scores))
+    statistics = np.full_like(fits.statistics, np.nan)
+    statistics[best] = fits.statistics[best]
+    return fits._replace(statistics=statistics, refits={best: fits.refits[best]})
+
+
 def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "best") -> dict:
-    """The scan of one series at each false-step rate, and its CPU seconds at the first."""
+    """The scan of one series at each false-step rate per route, and its CPU seconds at the
+    first rate (for "both": of the route "all", whose fits give the route "best" too)."""
     import aqf
 
     z, truth = _series(seed, scenario, days)
     step_day = 3 if scenario == "step" else None
     t0 = time.process_time()
-    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit=refit)
+    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="all" if refit == "both" else refit)
+    routes = {"all": fits, "best": one_refit(fits)} if refit == "both" else {refit: fits}
     out = {}
-    for i, rate in enumerate(rates):
-        out[rate] = _answer(aqf.steps.decide(fits, rate), truth, step_day)
-        if i == 0:
-            out[rate]["cpu"] = time.process_time() - t0
+    for route, route_fits in routes.items():
+        for i, rate in enumerate(rates):
+            out[route, rate] = _answer(aqf.steps.decide(route_fits, rate), truth, step_day)
+            if i == 0:
+                out[route, rate]["cpu"] = time.process_time() - t0
     return out
 
 
@@ -101,8 +114,9 @@ def main(argv=None) -> int:
     ap.add_argument("--length-replications", type=int, default=100)
     ap.add_argument("--rates", type=float, nargs="+", default=[0.05, 0.10, 0.20],
                     help="false-step rates of the weeks (the first, the default, also for the other lengths)")
-    ap.add_argument("--refit", choices=["best", "all"], default="best",
-                    help="theta refitted at the best score's midnight (the library's route) or at every midnight")
+    ap.add_argument("--refit", choices=["best", "all", "both"], default="best",
+                    help="theta refitted at the best score's midnight (the library's route), at every midnight, "
+                         "or both routes from the fits of the second")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args(argv)
@@ -112,18 +126,20 @@ def main(argv=None) -> int:
                for d in args.lengths]  # fmt: skip
     tasks = [(s, scenario, days, rs, args.refit) for scenario, days, seeds, rs in groups for s in seeds]
     results = iter(_run(tasks, args.jobs))
-    header = ["series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
+    header = ["route", "series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
               "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
     print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))
     if args.markdown:
         print("|" + "---|" * len(header))
+    routes = ["all", "best"] if args.refit == "both" else [args.refit]
     for scenario, days, seeds, rs in groups:
         rows = [next(results) for _ in seeds]
-        cpu = np.mean([r[rs[0]]["cpu"] for r in rows])
-        for rate in rs:
-            cells = [scenario, str(days), str(days - 1), f"{rate:g}", str(len(rows))]
-            cells += _cells([r[rate] for r in rows], scenario) + [f"{cpu:.2f}"]
-            print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
+        for route in routes:
+            cpu = np.mean([r[route, rs[0]]["cpu"] for r in rows])
+            for rate in rs:
+                cells = [route, scenario, str(days), str(days - 1), f"{rate:g}", str(len(rows))]
+                cells += _cells([r[route, rate] for r in rows], scenario) + [f"{cpu:.2f}"]
+                print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
     return 0
 
 
