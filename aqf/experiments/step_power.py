@@ -107,7 +107,8 @@ def analytic(seed: int = 0) -> dict:
     t = np.random.default_rng(1).standard_normal((LAW_DRAWS, corr.shape[0])) @ root.T
     null_max = np.max(t * t, axis=1)
     alt = (t + mean) ** 2
-    return {"se": 1.0 / sd[TRUE_MIDNIGHT], "threshold": c, "pointwise": float(np.mean(alt[:, TRUE_MIDNIGHT] > POINTWISE)),
+    return {"se": 1.0 / sd[TRUE_MIDNIGHT], "threshold": c,
+            "pointwise": float(np.mean(alt[:, TRUE_MIDNIGHT] > POINTWISE)),
             "scan": float(np.mean((np.argmax(alt, axis=1) == TRUE_MIDNIGHT) & (np.max(alt, axis=1) > c))),
             "false": float(np.mean(null_max > c))}  # fmt: skip
 

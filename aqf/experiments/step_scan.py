@@ -21,6 +21,7 @@ CPU seconds per series (time.process_time of the worker).
 Usage::
 
     python -m aqf.experiments.step_scan --replications 400 --lengths 2 3 14 --length-replications 200 --jobs 2 [--markdown]
+    python -m aqf.experiments.step_scan --refit both --replications 300 --rates 0.05 --lengths 14 --length-replications 60 --jobs 2
 """
 
 from __future__ import annotations
@@ -126,8 +127,8 @@ def main(argv=None) -> int:
                for d in args.lengths]  # fmt: skip
     tasks = [(s, scenario, days, rs, args.refit) for scenario, days, seeds, rs in groups for s in seeds]
     results = iter(_run(tasks, args.jobs))
-    header = ["route", "series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
-              "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
+    header = ["route", "series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)",
+              "95 % coverage", "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
     print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))
     if args.markdown:
         print("|" + "---|" * len(header))
