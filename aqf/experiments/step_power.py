@@ -11,6 +11,7 @@ null law at that theta, :func:`aqf.steps.step_threshold`):
   the covariance's theta, so the efficient score statistic of delta_d is t_d^2);
 * "refit all": LR_d with theta refitted per midnight (:func:`aqf.steps.scan_fits`);
 * "refit best": the LR of the score's best midnight only (one refit);
+* "refit two best": the larger LR of the two best scores' midnights (two refits);
 * "wald best": at that midnight's refitted theta_k, t_k^2 = 2 (log L_k(theta_k, delta_hat)
   - log L_0(theta_k)) (the GLS statistic at theta_k: the LR with theta held at theta_k on
   both sides, so not above the LR, whose null side is the maximum over theta).
@@ -43,7 +44,7 @@ TRUE_MIDNIGHT = 2
 LAW_DRAWS = 200_000
 #: The chi-square(1) 95 % point: a pointwise 95 % interval excludes 0.
 POINTWISE = 3.841458820694124
-STATISTICS = ("oracle", "score", "refit all", "refit best", "wald best")
+STATISTICS = ("oracle", "score", "refit all", "refit best", "refit two best", "wald best")
 
 
 def _threshold(at) -> float:
@@ -66,12 +67,15 @@ def run_one(seed: int, scenario: str) -> dict:
     best = int(np.argmax(score))
     refit_best = np.full_like(score, -np.inf)
     refit_best[best] = fits.statistics[best]
+    two_best = np.full_like(score, -np.inf)
+    kept = np.argsort(-score)[:2]
+    two_best[kept] = fits.statistics[kept]
     wald_best = np.full_like(score, -np.inf)
     wald_best[best] = fits.refits[best][1].scores()[best]
     stats = {"oracle": (at_true.scores(), _threshold(at_true)), "score": (score, _threshold(fits.at_0)),
              "refit all": (fits.statistics, _threshold(fits.at_0)),
              "refit best": (refit_best, _threshold(fits.at_0)),
-             "wald best": (wald_best, _threshold(fits.at_0))}  # fmt: skip
+             "refit two best": (two_best, _threshold(fits.at_0)), "wald best": (wald_best, _threshold(fits.at_0))}
     out = {"theta_0": fits.theta_0.tolist(), "theta_true_midnight": fits.refits[TRUE_MIDNIGHT][0].theta.tolist()}
     for name, (t2, c) in stats.items():
         top = int(np.argmax(t2))
@@ -83,7 +87,7 @@ def run_one(seed: int, scenario: str) -> dict:
 
 def score_at(t2: np.ndarray, name: str, fits) -> float:
     """The true midnight's statistic (refit best, wald best: its refit, whether or not it is the best)."""
-    if name == "refit best":
+    if name in ("refit best", "refit two best"):
         return float(fits.statistics[TRUE_MIDNIGHT])
     if name == "wald best":
         return float(fits.refits[TRUE_MIDNIGHT][1].scores()[TRUE_MIDNIGHT])

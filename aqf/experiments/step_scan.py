@@ -9,8 +9,9 @@ on, ``--length-replications`` each), each answered by
 (a 5 % family-wise false-step rate per series) and, for the weeks, at the other
 ``--rates`` as well (the same fits, :func:`aqf.steps.scan_fits`, decided at each rate by
 :func:`aqf.steps.decide`, which is what ``scan_steps`` does). The CPU time is that of
-the fits and the default decision (``--refit both``: both routes from the fits of "all",
-the CPU that of "all" up to each route's default decision).
+the fits and the default decision (``--refit both``: the routes "best", "two best" (the
+midnights of the two largest scores refitted) and "all" from the fits of "all", the CPU
+that of "all" up to each route's default decision).
 
 Per scenario: the per-day mean RMS against the day's u* (over days and seeds), the
 coverage of the per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 %
@@ -61,13 +62,14 @@ def _answer(scan, truth: np.ndarray, step_day: int | None) -> dict:
     }  # fmt: skip
 
 
-def one_refit(fits):
-    """The fits of ``refit="best"`` taken from those of ``refit="all"``: the refit at the best
-    score's midnight depends on theta_0 and that midnight only, so this is that route's fits."""
-    best = int(np.argmax(fits.scores))
+def fewer_refits(fits, n: int = 1):
+    """The fits of refits at the ``n`` midnights of the largest scores only (n = 1:
+    ``refit="best"``), taken from those of ``refit="all"``: a midnight's refit depends on
+    theta_0 and that midnight only, so these are that route's fits."""
+    kept = [int(k) for k in np.argsort(-fits.scores)[:n]]
     statistics = np.full_like(fits.statistics, np.nan)
-    statistics[best] = fits.statistics[best]
-    return fits._replace(statistics=statistics, refits={best: fits.refits[best]})
+    statistics[kept] = fits.statistics[kept]
+    return fits._replace(statistics=statistics, refits={k: fits.refits[k] for k in kept})
 
 
 def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "best") -> dict:
@@ -79,7 +81,8 @@ def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit
     step_day = 3 if scenario == "step" else None
     t0 = time.process_time()
     fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="all" if refit == "both" else refit)
-    routes = {"all": fits, "best": one_refit(fits)} if refit == "both" else {refit: fits}
+    routes = {"all": fits, "best": fewer_refits(fits), "two best": fewer_refits(fits, 2)} if refit == "both" \
+        else {refit: fits}
     out = {}
     for route, route_fits in routes.items():
         for i, rate in enumerate(rates):
@@ -132,7 +135,7 @@ def main(argv=None) -> int:
     print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))
     if args.markdown:
         print("|" + "---|" * len(header))
-    routes = ["all", "best"] if args.refit == "both" else [args.refit]
+    routes = ["all", "best", "two best"] if args.refit == "both" else [args.refit]
     for scenario, days, seeds, rs in groups:
         rows = [next(results) for _ in seeds]
         for route in routes:
