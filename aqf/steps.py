@@ -99,7 +99,7 @@ NULL_SEED = 20261214
 #: Draws per block (memory: block x candidates doubles).
 _NULL_BLOCK = 10_000
 #: The refit routes of :func:`scan_fits`.
-REFITS = ("best", "all")
+REFITS = ("best", "two best", "all")
 #: The normal 97.5 % point: a step's 95 % interval is size +- Z95 std.
 Z95 = float(ndtri(0.975))
 
@@ -359,8 +359,9 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
     :func:`scan_steps`.
 
     refit : "best": theta refitted at the midnight of the largest score statistic only
-        (what :func:`scan_steps` does); "all": at every candidate midnight (the scan's
-        former route, kept for the Monte Carlo that compares the two).
+        (what :func:`scan_steps` does); "two best": at those of the two largest; "all": at
+        every candidate midnight (the scan's former route); the last two for the Monte
+        Carlo that compares the routes.
     """
     if refit not in REFITS:
         raise InputError(f"refit must be one of {REFITS}, got {refit!r}", field="refit")
@@ -373,7 +374,8 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
     at_0 = d.filter_pass(theta_0)
     scores = at_0.scores()
     statistics, refits = np.full(len(first_days), np.nan), {}
-    for k in range(len(first_days)) if refit == "all" else [int(np.argmax(scores))]:
+    n_refits = {"best": 1, "two best": 2}.get(refit, len(first_days))
+    for k in np.argsort(-scores, kind="stable")[:n_refits].tolist():
         delta_0 = at_0.gls([k]).delta
         fit_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle")
         at_k = d.filter_pass(fit_k.theta)
