@@ -31,15 +31,15 @@ theta_0 is the MLE of the model without a step (:func:`aqf.identify`, method "ml
 ``theta_start`` without the start search when the caller has a fit). Each candidate
 midnight d has its score statistic t_d^2 = s_d^2 / I_dd at theta_0 (the Rao score test of
 delta_d = 0 at the null fit; the Gaussian information is block-diagonal between the
-mean's delta and the covariance's theta). At the midnight d* of the largest t_d^2:
-delta at theta_0, theta_d* refitted by the MLE on z - X_d* delta (started at theta_0),
-delta profiled again at theta_d*, and the likelihood-ratio statistic
-LR = 2 (log L(theta_d*, delta) - log L_0(theta_0)); it is a step when it exceeds the
-threshold c. With ``max_steps`` > 1 further midnights are added (theta kept) while the
-best one's LR against the current model exceeds c (forward selection). The one refit
-keeps the power of refits at every midnight (``refit="all"`` of :func:`scan_fits`, the
-former route; docs/accuracy.md, "Per-day answers") at one MLE fit instead of one per
-midnight.
+mean's delta and the covariance's theta). At each of the two midnights d of the largest
+t_d^2: delta at theta_0, theta_d refitted by the MLE on z - X_d delta (started at
+theta_0), delta profiled again at theta_d, and the likelihood-ratio statistic
+LR_d = 2 (log L(theta_d, delta) - log L_0(theta_0)); the larger LR_d is a step when it
+exceeds the threshold c. With ``max_steps`` > 1 further midnights are added (theta kept)
+while the best one's LR against the current model exceeds c (forward selection). The two
+refits keep the decisions of refits at every midnight (``refit="all"`` of
+:func:`scan_fits`, the former route; docs/accuracy.md, "Per-day answers") at two MLE fits
+instead of one per midnight.
 
 The threshold
 -------------
@@ -353,15 +353,15 @@ def design(model: ParametrisedModel, z, *, start: datetime, tau: float | None = 
 
 
 def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
-              tz: str | tzinfo | None = None, theta_start=None, refit: str = "best") -> ScanFits:  # fmt: skip
+              tz: str | tzinfo | None = None, theta_start=None, refit: str = "two best") -> ScanFits:  # fmt: skip
     """The MLE fit without a step, every candidate's score statistic and the refits of
     ``refit`` (module docstring, "The scan"); the other arguments are those of
     :func:`scan_steps`.
 
-    refit : "best": theta refitted at the midnight of the largest score statistic only
-        (what :func:`scan_steps` does); "two best": at those of the two largest; "all": at
-        every candidate midnight (the scan's former route); the last two for the Monte
-        Carlo that compares the routes.
+    refit : "two best": theta refitted at the midnights of the two largest score
+        statistics (what :func:`scan_steps` does); "best": at that of the largest only;
+        "all": at every candidate midnight (the scan's former route); the last two for the
+        Monte Carlo that compares the routes.
     """
     if refit not in REFITS:
         raise InputError(f"refit must be one of {REFITS}, got {refit!r}", field="refit")

@@ -212,13 +212,15 @@ def test_the_score_statistics_are_the_likelihood_ratios_at_theta_0(scanned):
         assert scan.scores[k] == pytest.approx(2.0 * (corrected - constant), abs=tol)
 
 
-def test_one_refit_at_the_best_score_decides_as_refits_at_every_midnight(scanned):
+def test_refits_at_the_two_best_scores_decide_as_refits_at_every_midnight(scanned):
     z, scan = scanned
     every = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="all")
-    k = int(np.argmax(scan.scores))
-    assert np.isnan(np.delete(scan.statistics, k)).all() and int(np.nanargmax(every.statistics)) == k
-    assert scan.statistics[k] == every.statistics[k]
-    assert aqf.steps.decide(every).steps == scan.steps
+    one = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="best")
+    two = list(np.argsort(-scan.scores)[:2])
+    assert np.isnan(np.delete(scan.statistics, two)).all() and int(np.nanargmax(every.statistics)) in two
+    np.testing.assert_array_equal(scan.statistics[two], every.statistics[two])
+    assert np.flatnonzero(np.isfinite(one.statistics)).tolist() == [two[0]]
+    assert aqf.steps.decide(every).steps == scan.steps == aqf.steps.decide(one).steps
 
 
 def test_a_start_at_the_callers_fit_reaches_the_same_mle(scanned):
