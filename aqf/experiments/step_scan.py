@@ -72,7 +72,7 @@ def fewer_refits(fits, n: int = 1):
     return fits._replace(statistics=statistics, refits={k: fits.refits[k] for k in kept})
 
 
-def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "best") -> dict:
+def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "two best") -> dict:
     """The scan of one series at each false-step rate per route, and its CPU seconds at the
     first rate (for "both": of the route "all", whose fits give the route "best" too)."""
     import aqf
@@ -118,9 +118,9 @@ def main(argv=None) -> int:
     ap.add_argument("--length-replications", type=int, default=100)
     ap.add_argument("--rates", type=float, nargs="+", default=[0.05, 0.10, 0.20],
                     help="false-step rates of the weeks (the first, the default, also for the other lengths)")
-    ap.add_argument("--refit", choices=["best", "all", "both"], default="best",
-                    help="theta refitted at the best score's midnight (the library's route), at every midnight, "
-                         "or both routes from the fits of the second")
+    ap.add_argument("--refit", choices=["two best", "best", "all", "both"], default="two best",
+                    help="theta refitted at the two best scores' midnights (the library's route), at the best "
+                         "one's, at every midnight, or all three routes from the fits of the last")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args(argv)
