@@ -27,13 +27,19 @@ the sums over the measured samples (r_z and B from the same pass as the likeliho
 
 The scan
 --------
-theta_0 is the MLE of the model without a step (:func:`aqf.identify`, method "mle").
-For each candidate midnight d: delta_d at theta_0, theta_d refitted by the MLE on
-z - X_d delta_d (started at theta_0), delta_d profiled again at theta_d, and the
-likelihood-ratio statistic LR_d = 2 (log L_d(theta_d, delta_d) - log L_0(theta_0)). The
-midnight with the largest LR_d is a step when LR_d exceeds the threshold c; with
-``max_steps`` > 1 further midnights are added (theta kept) while the best one's LR
-against the current model exceeds c (forward selection).
+theta_0 is the MLE of the model without a step (:func:`aqf.identify`, method "mle"; from
+``theta_start`` without the start search when the caller has a fit). Each candidate
+midnight d has its score statistic t_d^2 = s_d^2 / I_dd at theta_0 (the Rao score test of
+delta_d = 0 at the null fit; the Gaussian information is block-diagonal between the
+mean's delta and the covariance's theta). At each of the two midnights d of the largest
+t_d^2: delta at theta_0, theta_d refitted by the MLE on z - X_d delta (started at
+theta_0), delta profiled again at theta_d, and the likelihood-ratio statistic
+LR_d = 2 (log L(theta_d, delta) - log L_0(theta_0)); the larger LR_d is a step when it
+exceeds the threshold c. With ``max_steps`` > 1 further midnights are added (theta kept)
+while the best one's LR against the current model exceeds c (forward selection). The two
+refits keep the decisions of refits at every midnight (``refit="all"`` of
+:func:`scan_fits`, the former route; docs/accuracy.md, "Per-day answers") at two MLE fits
+instead of one per midnight.
 
 The threshold
 -------------
@@ -44,7 +50,7 @@ max_d t_d^2 under that distribution at theta_0: a family-wise false-step rate pe
 for any number of candidate midnights, gaps and day lengths included (one midnight: the
 chi-square(1) quantile 3.84; six independent ones: 7.0). The quantile is taken over
 :data:`NULL_DRAWS` seeded draws (its standard error about 0.02 at the 95 % point). The
-theta refits make LR_d a little larger than t_d^2, so the realised false-step rate is a
+theta refit makes LR a little larger than t^2, so the realised false-step rate is a
 little above the nominal one: docs/accuracy.md ("Per-day answers") has the measurement.
 
 Per-day rows
@@ -72,14 +78,15 @@ import numpy as np
 from scipy.special import ndtri
 
 from .days import DayRow, local_dates, resolve_zone
-from .errors import InputError
+from .errors import InputError, ParameterDomainError
 from .estimate import estimate
 from .functional import Problem, loglikelihood_from_run, prepare, run_filter
-from .identify import identify
+from .identify import FitResult, identify
 from .lqg import ParametrisedModel
 
 __all__ = [
-    "FALSE_STEP_RATE", "NULL_DRAWS", "ScanFits", "Step", "StepScan", "decide", "scan_fits", "scan_steps",
+    "FALSE_STEP_RATE", "NULL_DRAWS", "REFITS", "FittedSteps", "ScanFits", "Step", "StepScan", "decide",
+    "fitted_steps", "scan_fits", "scan_steps",
     "step_threshold",
 ]  # fmt: skip
 
@@ -91,6 +98,8 @@ NULL_DRAWS = 100_000
 NULL_SEED = 20261214
 #: Draws per block (memory: block x candidates doubles).
 _NULL_BLOCK = 10_000
+#: The refit routes of :func:`scan_fits`.
+REFITS = ("best", "two best", "all")
 #: The normal 97.5 % point: a step's 95 % interval is size +- Z95 std.
 Z95 = float(ndtri(0.975))
 
@@ -125,7 +134,8 @@ class StepScan:
     theta : theta of the chosen model (theta_0 without a step).
     theta_constant : theta_0, the MLE without a step.
     candidates : the first local day after each candidate midnight.
-    statistics : (M,) LR_d of each candidate (its own theta refitted).
+    scores : (M,) t_d^2 of each candidate at theta_0 (the score statistics).
+    statistics : (M,) LR_d of the refitted candidate(s) (theta refitted), NaN at the others.
     threshold : c, the statistic a step must exceed.
     false_step_rate : the nominal family-wise rate c was set to.
     """
@@ -135,6 +145,7 @@ class StepScan:
     theta: np.ndarray
     theta_constant: np.ndarray
     candidates: tuple[date, ...]
+    scores: np.ndarray
     statistics: np.ndarray
     threshold: float
     false_step_rate: float
@@ -169,6 +180,11 @@ class _Pass(NamedTuple):
         cov = np.linalg.inv(info)
         delta = cov @ score
         return _Gls(delta, cov, self.loglike + 0.5 * float(score @ delta))
+
+    def scores(self) -> np.ndarray:
+        """(M,) t_d^2 = s_d^2 / I_dd: each midnight's 2 (log L(delta_hat_d) - log L(0)) at this theta."""
+        score = (self.r_X / self.B) @ self.r_z
+        return score**2 / np.sum(self.r_X**2 / self.B, axis=1)
 
 
 def _regressors(day_index: np.ndarray, first_days: list[int]) -> np.ndarray:
@@ -234,7 +250,7 @@ def _candidates(day_index: np.ndarray, observed: np.ndarray, n_days: int) -> lis
 
 def scan_steps(
     model: ParametrisedModel, z, *, start: datetime, tau: float | None = None, tz: str | tzinfo | None = None,
-    false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1,
+    false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1, theta_start=None,
 ) -> StepScan:  # fmt: skip
     """Scan the local midnights of ``z`` for steps of the daily mean (module docstring).
 
@@ -247,6 +263,9 @@ def scan_steps(
     tz : IANA zone (or tzinfo) of the local days; default the offset of ``start``.
     false_step_rate : the family-wise false-step rate per series of the threshold.
     max_steps : the most steps admitted (forward selection beyond the first).
+    theta_start : a start of the MLE without a step, e.g. the caller's own fit of ``z``:
+        Fisher scoring runs from it without the start search (a start outside the MLE's
+        bounds is ignored).
 
     Returns
     -------
@@ -262,7 +281,7 @@ def scan_steps(
         and whatever :func:`aqf.identify` raises for the series (too short, unobservable).
     """
     _check_options(false_step_rate, max_steps)
-    return decide(scan_fits(model, z, start=start, tau=tau, tz=tz), false_step_rate, max_steps)
+    return decide(scan_fits(model, z, start=start, tau=tau, tz=tz, theta_start=theta_start), false_step_rate, max_steps)
 
 
 class ScanFits(NamedTuple):
@@ -280,15 +299,36 @@ class ScanFits(NamedTuple):
     """(M, N) the step regressors, NaN where z is missing."""
     theta_0: np.ndarray
     at_0: _Pass | None
+    scores: np.ndarray
+    """(M,) t_d^2 at theta_0, the score statistic of each candidate."""
     statistics: np.ndarray
-    refits: list[tuple[np.ndarray, _Pass]]
-    """theta_d and its filter pass per candidate."""
+    """(M,) LR_d of the refitted candidates, NaN at the others."""
+    refits: dict[int, tuple[FitResult, _Pass]]
+    """The MLE refit (its theta_d) and its filter pass per refitted candidate."""
 
 
-def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
-              tz: str | tzinfo | None = None) -> ScanFits:  # fmt: skip
-    """The MLE fit without a step and the refit and statistic of each candidate midnight
-    (module docstring, "The scan"); the arguments are those of :func:`scan_steps`."""
+class _Design(NamedTuple):
+    """A series on its local calendar with the step regressors of its candidate midnights."""
+
+    problem: Problem
+    """The model with the prior of :func:`aqf.estimate` resolved on the series."""
+    z: np.ndarray
+    day_list: list[date]
+    first_days: list[int]
+    X: np.ndarray
+    """(M, N) the step regressors, NaN where z is missing."""
+    models_X: list[ParametrisedModel]
+    """The model with each regressor's prior mean x0bar(X_k) (module docstring)."""
+
+    def filter_pass(self, theta) -> _Pass:
+        """The innovations of z and of every regressor at theta."""
+        return _filter_pass(self.problem, self.models_X, self.X, np.asarray(theta, dtype=float))
+
+
+def design(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
+           tz: str | tzinfo | None = None) -> _Design:  # fmt: skip
+    """The candidate midnights of ``z`` and their step regressors; the arguments are those of
+    :func:`scan_steps`."""
     if not model.constant_mean:
         raise InputError("the step scan needs a constant daily mean: a model without drift", field="model")
     if not isinstance(start, datetime):
@@ -298,30 +338,62 @@ def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None
         raise InputError(f"tau must be a positive number of minutes, got {tau!r}", field="tau")
     problem = prepare(model, z, purpose="estimate")
     zz = problem.z[:, 0]
-    N = zz.shape[0]
-    dates = local_dates(start, tau, N, resolve_zone(start, tz))
+    dates = local_dates(start, tau, zz.shape[0], resolve_zone(start, tz))
     day_list = sorted(set(dates))
     position = {d: i for i, d in enumerate(day_list)}
     day_index = np.array([position[d] for d in dates])
     observed = np.isfinite(zz)
     first_days = _candidates(day_index, observed, len(day_list))
-    theta_0 = identify(model, zz, method="mle").theta
     X = _regressors(day_index, first_days)
     X[:, ~observed] = np.nan
-    if not first_days:
-        return ScanFits(model, zz, start, tau, tz, day_list, [], X, theta_0, None, np.zeros(0), [])
     x0bar_z = problem.model.x0bar
     models_X = [replace(problem.model, x0bar=x0bar_z - prepare(model, zz - x, purpose="estimate").model.x0bar)
                 for x in X]  # fmt: skip
-    at_0 = _filter_pass(problem, models_X, X, theta_0)
-    statistics, refits = np.empty(len(first_days)), []
-    for k in range(len(first_days)):
+    return _Design(problem, zz, day_list, first_days, X, models_X)
+
+
+def scan_fits(model: ParametrisedModel, z, *, start: datetime, tau: float | None = None,
+              tz: str | tzinfo | None = None, theta_start=None, refit: str = "two best") -> ScanFits:  # fmt: skip
+    """The MLE fit without a step, every candidate's score statistic and the refits of
+    ``refit`` (module docstring, "The scan"); the other arguments are those of
+    :func:`scan_steps`.
+
+    refit : "two best": theta refitted at the midnights of the two largest score
+        statistics (what :func:`scan_steps` does); "best": at that of the largest only;
+        "all": at every candidate midnight (the scan's former route); the last two for the
+        Monte Carlo that compares the routes.
+    """
+    if refit not in REFITS:
+        raise InputError(f"refit must be one of {REFITS}, got {refit!r}", field="refit")
+    d = design(model, z, start=start, tau=tau, tz=tz)
+    zz, X, first_days = d.z, d.X, d.first_days
+    tau = float(model.tau if tau is None else tau)
+    theta_0 = _constant_mle(model, zz, theta_start)
+    if not first_days:
+        return ScanFits(model, zz, start, tau, tz, d.day_list, [], X, theta_0, None, np.zeros(0), np.zeros(0), {})
+    at_0 = d.filter_pass(theta_0)
+    scores = at_0.scores()
+    statistics, refits = np.full(len(first_days), np.nan), {}
+    n_refits = {"best": 1, "two best": 2}.get(refit, len(first_days))
+    for k in np.argsort(-scores, kind="stable")[:n_refits].tolist():
         delta_0 = at_0.gls([k]).delta
-        theta_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle").theta
-        at_k = _filter_pass(problem, models_X, X, theta_k)
+        fit_k = identify(model, zz - delta_0[0] * np.nan_to_num(X[k]), theta_0, method="mle")
+        at_k = d.filter_pass(fit_k.theta)
         statistics[k] = 2.0 * (at_k.gls([k]).loglike - at_0.loglike)
-        refits.append((theta_k, at_k))
-    return ScanFits(model, zz, start, tau, tz, day_list, first_days, X, theta_0, at_0, statistics, refits)
+        refits[k] = (fit_k, at_k)
+    return ScanFits(model, zz, start, tau, tz, d.day_list, first_days, X, theta_0, at_0, scores, statistics, refits)
+
+
+def _constant_mle(model: ParametrisedModel, z: np.ndarray, theta_start) -> np.ndarray:
+    """theta_0: the MLE without a step, by Fisher scoring from ``theta_start`` when given and
+    inside the MLE's bounds (a fit of the caller's), else from the start search."""
+    if theta_start is not None:
+        try:
+            return identify(model, z, np.asarray(theta_start, dtype=float), method="mle", search=None).theta
+        except ParameterDomainError as e:
+            if e.field != "theta0":
+                raise
+    return identify(model, z, method="mle").theta
 
 
 def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: int = 1) -> StepScan:
@@ -337,23 +409,46 @@ def decide(fits: ScanFits, false_step_rate: float = FALSE_STEP_RATE, max_steps: 
     no_step = _Gls(np.zeros(0), np.zeros((0, 0)), math.nan)
     if not fits.first_days:
         return StepScan((), _rows_with_steps(rows(theta_0, zz), [], no_step, np.zeros(0)), theta_0, theta_0, (),
-                        np.zeros(0), math.inf, float(false_step_rate))  # fmt: skip
+                        np.zeros(0), np.zeros(0), math.inf, float(false_step_rate))  # fmt: skip
     at_0 = fits.at_0
     info = (at_0.r_X / at_0.B) @ at_0.r_X.T
     scale = 1.0 / np.sqrt(np.diag(info))
     threshold = step_threshold(info * np.outer(scale, scale), false_step_rate)
-    best = int(np.argmax(fits.statistics))
+    best = max(fits.refits, key=lambda k: fits.statistics[k])
     if not fits.statistics[best] > threshold:
         return StepScan((), _rows_with_steps(rows(theta_0, zz), [], no_step, np.zeros(0)), theta_0, theta_0,
-                        candidates, fits.statistics, threshold, float(false_step_rate))  # fmt: skip
-    theta, at = fits.refits[best]
+                        candidates, fits.scores, fits.statistics, threshold, float(false_step_rate))  # fmt: skip
+    found = fitted_steps(fits, threshold, max_steps)
+    theta = found.fit.theta
+    days = _rows_with_steps(rows(theta, found.corrected), found.first_days, found.gls, found.level_X)
+    return StepScan(found.steps, days, theta, theta_0, candidates, fits.scores, fits.statistics, threshold,
+                    float(false_step_rate))  # fmt: skip
+
+
+class FittedSteps(NamedTuple):
+    """The steps of the best refitted midnight and of the forward selection after it."""
+
+    fit: FitResult
+    """The MLE refit of theta at the best midnight (theta of the model with the steps)."""
+    steps: tuple[Step, ...]
+    corrected: np.ndarray
+    """z - X delta_hat: the series with the steps taken out."""
+    first_days: list[int]
+    gls: _Gls
+    level_X: np.ndarray
+
+
+def fitted_steps(fits: ScanFits, threshold: float, max_steps: int = 1) -> FittedSteps:
+    """The refitted midnight of the largest LR, with further midnights added while one's LR
+    exceeds ``threshold`` (up to ``max_steps``); the fits must have a candidate."""
+    best = max(fits.refits, key=lambda k: fits.statistics[k])
+    fit_best, at = fits.refits[best]
     chosen, lr = _forward([best], [float(fits.statistics[best])], at, threshold, max_steps)
     fit = at.gls(chosen)
     steps = tuple(Step(fits.day_list[fits.first_days[k]], float(fit.delta[i]), float(math.sqrt(fit.cov[i, i])), lr[i])
                   for i, k in enumerate(chosen))  # fmt: skip
-    corrected = zz - fit.delta @ np.nan_to_num(fits.X[chosen])
-    days = _rows_with_steps(rows(theta, corrected), [fits.first_days[k] for k in chosen], fit, at.level_X[chosen])
-    return StepScan(steps, days, theta, theta_0, candidates, fits.statistics, threshold, float(false_step_rate))
+    corrected = fits.z - fit.delta @ np.nan_to_num(fits.X[chosen])
+    return FittedSteps(fit_best, steps, corrected, [fits.first_days[k] for k in chosen], fit, at.level_X[chosen])
 
 
 def _forward(chosen: list[int], lr: list[float], at: _Pass, threshold: float, max_steps: int):

@@ -5,10 +5,13 @@ u* + 0.3 C from day 4 on in the "step" scenario, u* = 36 throughout in the "stea
 seeds 0..R-1), and steady series of other lengths (``--lengths``, days; seeds from 2000
 on, ``--length-replications`` each), each answered by
 ``aqf.scan_steps(aqf.Drcm4(), z, start=2026-03-01 00:00 UTC)`` at its default threshold
+(``--refit all``: theta refitted at every midnight, the scan's former route)
 (a 5 % family-wise false-step rate per series) and, for the weeks, at the other
 ``--rates`` as well (the same fits, :func:`aqf.steps.scan_fits`, decided at each rate by
 :func:`aqf.steps.decide`, which is what ``scan_steps`` does). The CPU time is that of
-the fits and the default decision.
+the fits and the default decision (``--refit both``: the routes "best", "two best" (the
+midnights of the two largest scores refitted) and "all" from the fits of "all", the CPU
+that of "all" up to each route's default decision).
 
 Per scenario: the per-day mean RMS against the day's u* (over days and seeds), the
 coverage of the per-day 95 % intervals, "step detected" (the day 3 -> 4 change's 95 %
@@ -19,6 +22,7 @@ CPU seconds per series (time.process_time of the worker).
 Usage::
 
     python -m aqf.experiments.step_scan --replications 400 --lengths 2 3 14 --length-replications 200 --jobs 2 [--markdown]
+    python -m aqf.experiments.step_scan --refit both --replications 300 --rates 0.05 --lengths 14 --length-replications 60 --jobs 2
 """
 
 from __future__ import annotations
@@ -58,19 +62,33 @@ def _answer(scan, truth: np.ndarray, step_day: int | None) -> dict:
     }  # fmt: skip
 
 
-def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...]) -> dict:
-    """The scan of one series at each false-step rate, and its CPU seconds at the first."""
+def fewer_refits(fits, n: int = 1):
+    """The fits of refits at the ``n`` midnights of the largest scores only (n = 1:
+    ``refit="best"``), taken from those of ``refit="all"``: a midnight's refit depends on
+    theta_0 and that midnight only, so these are that route's fits."""
+    kept = [int(k) for k in np.argsort(-fits.scores)[:n]]
+    statistics = np.full_like(fits.statistics, np.nan)
+    statistics[kept] = fits.statistics[kept]
+    return fits._replace(statistics=statistics, refits={k: fits.refits[k] for k in kept})
+
+
+def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit: str = "two best") -> dict:
+    """The scan of one series at each false-step rate per route, and its CPU seconds at the
+    first rate (for "both": of the route "all", whose fits give the route "best" too)."""
     import aqf
 
     z, truth = _series(seed, scenario, days)
     step_day = 3 if scenario == "step" else None
     t0 = time.process_time()
-    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START)
+    fits = aqf.steps.scan_fits(aqf.Drcm4(), z, start=START, refit="all" if refit == "both" else refit)
+    routes = {"all": fits, "best": fewer_refits(fits), "two best": fewer_refits(fits, 2)} if refit == "both" \
+        else {refit: fits}
     out = {}
-    for i, rate in enumerate(rates):
-        out[rate] = _answer(aqf.steps.decide(fits, rate), truth, step_day)
-        if i == 0:
-            out[rate]["cpu"] = time.process_time() - t0
+    for route, route_fits in routes.items():
+        for i, rate in enumerate(rates):
+            out[route, rate] = _answer(aqf.steps.decide(route_fits, rate), truth, step_day)
+            if i == 0:
+                out[route, rate]["cpu"] = time.process_time() - t0
     return out
 
 
@@ -100,6 +118,9 @@ def main(argv=None) -> int:
     ap.add_argument("--length-replications", type=int, default=100)
     ap.add_argument("--rates", type=float, nargs="+", default=[0.05, 0.10, 0.20],
                     help="false-step rates of the weeks (the first, the default, also for the other lengths)")
+    ap.add_argument("--refit", choices=["two best", "best", "all", "both"], default="two best",
+                    help="theta refitted at the two best scores' midnights (the library's route), at the best "
+                         "one's, at every midnight, or all three routes from the fits of the last")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args(argv)
@@ -107,20 +128,22 @@ def main(argv=None) -> int:
     groups = [("step", DAYS, range(args.replications), rates), ("steady", DAYS, range(args.replications), rates)]
     groups += [("steady", d, range(LENGTH_SEED0, LENGTH_SEED0 + args.length_replications), rates[:1])
                for d in args.lengths]  # fmt: skip
-    tasks = [(s, scenario, days, rs) for scenario, days, seeds, rs in groups for s in seeds]
+    tasks = [(s, scenario, days, rs, args.refit) for scenario, days, seeds, rs in groups for s in seeds]
     results = iter(_run(tasks, args.jobs))
-    header = ["series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)", "95 % coverage",
-              "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
+    header = ["route", "series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)",
+              "95 % coverage", "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
     print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))
     if args.markdown:
         print("|" + "---|" * len(header))
+    routes = ["all", "best", "two best"] if args.refit == "both" else [args.refit]
     for scenario, days, seeds, rs in groups:
         rows = [next(results) for _ in seeds]
-        cpu = np.mean([r[rs[0]]["cpu"] for r in rows])
-        for rate in rs:
-            cells = [scenario, str(days), str(days - 1), f"{rate:g}", str(len(rows))]
-            cells += _cells([r[rate] for r in rows], scenario) + [f"{cpu:.2f}"]
-            print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
+        for route in routes:
+            cpu = np.mean([r[route, rs[0]]["cpu"] for r in rows])
+            for rate in rs:
+                cells = [route, scenario, str(days), str(days - 1), f"{rate:g}", str(len(rows))]
+                cells += _cells([r[route, rate] for r in rows], scenario) + [f"{cpu:.2f}"]
+                print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
     return 0
 
 
