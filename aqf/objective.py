@@ -18,12 +18,21 @@ the filter with its sensitivities, W* and its test, the windows, f and df/dtheta
 sums), one lane for :meth:`Objective.evaluate` and many for :func:`evaluate_many` (the full
 passes of many subjects at once); a lane's results are the same bits alone and in a batch.
 Other models and the numpy reference (:mod:`aqf.backend`) take the one-by-one pass.
+
+Under the lockstep driver of :func:`aqf.identify_many` (:mod:`aqf._lockstep_driver`: each
+subject of a chunk runs :func:`aqf.identify` in a greenlet of its own), an objective hands
+the passes it needs to the driver instead of making them at once: a full pass
+(:meth:`Objective.evaluate` when not memoised), which the driver makes for many subjects
+by :func:`evaluate_many`, and the compiled lanes of :meth:`Objective.values_only`, which it
+runs with other subjects' lanes in one :func:`aqf._lockstep.lockstep_values` call. The
+counts, the memo and the callback are what the objective's own passes give.
 """
 
 from __future__ import annotations
 
 from typing import Callable, NamedTuple, Sequence
 
+import greenlet
 import numpy as np
 
 from . import _lockstep
@@ -105,6 +114,8 @@ class Objective:
         self._last_jac_u: np.ndarray | None = None
         self._prepared: tuple[bytes, tuple | None] | None = None
         """(theta's bytes, its pass) that :func:`evaluate_many` made for the next :meth:`evaluate`."""
+        self._driver = getattr(greenlet.getcurrent(), "lockstep_driver", None)
+        """The lockstep driver of the subject this objective belongs to (made in its greenlet), or None."""
 
     # -- passes ------------------------------------------------------------------------
     @property
@@ -157,7 +168,7 @@ class Objective:
             lanes.append(i)
         if systems:
             kind = "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
-            v, _ = _lockstep.lockstep_values(
+            v, _ = self._lockstep_values(
                 systems, np.broadcast_to(z, (len(systems),) + z.shape), self.problem.structure.rows,
                 objective=kind, burn_in=self.burn_in, weight=CONDITION_WEIGHT,
             )  # fmt: skip
@@ -165,10 +176,22 @@ class Objective:
             values[lanes] = v
         return values
 
+    def _lockstep_values(self, systems, z_lanes, rows, **kwargs):
+        """:func:`aqf._lockstep.lockstep_values`, run by the lockstep driver with other subjects'
+        lanes when there is one."""
+        if self._driver is not None:
+            out = self._driver.values(systems, z_lanes, rows, **kwargs)
+            if out is not None:
+                return out
+        return _lockstep.lockstep_values(systems, z_lanes, rows, **kwargs)
+
     def evaluate(self, u: np.ndarray) -> Evaluation:
         """The full pass at u, memoised: repeated calls at the same u cost nothing."""
         key = np.asarray(u, dtype=float).tobytes()
         if key != self._key or self._last is None:
+            handed = None if self._driver is None else self._driver.full_pass(self, u)
+            if handed is not None:  # the driver made it by evaluate_many: counted, memoised
+                return handed
             theta = np.exp(u)
             self.n_evaluations += 1
             self._last, self._last_run = self._full_pass(theta)
@@ -293,6 +316,11 @@ def evaluate_many(objectives: Sequence[Objective], U: Sequence[np.ndarray]) -> l
     the same code with one lane; a lane's results never depend on the other lanes. The
     others, and a lane that fails (which raises its error in the order of the loop),
     take the one-by-one pass.
+
+    The lockstep driver (:mod:`aqf._lockstep_driver`) sends it the full passes of one round
+    that share the series' shape, the rows of W*, the number of parameters, the method, the
+    burn-in and the noise parameter; when one raises, the driver reads from the counts
+    which subject the exception belongs to (the last one counted, as in the loop).
     """
     if len({id(o) for o in objectives}) < len(objectives):  # one objective twice: the loop's order matters
         return [o.evaluate(u) for o, u in zip(objectives, U)]

@@ -1,0 +1,187 @@
+"""Many subjects' fits in lockstep: their filter passes gathered into shared calls.
+
+:func:`run_in_lockstep` runs each call (for :func:`aqf.identify_many`: ``aqf.identify`` of
+one subject of a chunk) in a greenlet of its own. The fit is the unchanged code of
+:func:`aqf.identify` (the search, the local optimizer, the covariance, the scale
+fallback); only where its :class:`aqf.objective.Objective` needs a pass does it switch back
+to the driver with the request (the objective finds the driver on the greenlet it was
+made in). When every subject waits on a request or has finished, the driver serves the
+requests together and resumes each subject with its own answer:
+
+* the compiled value-only lanes of :meth:`Objective.values_only` (the start search) of all
+  subjects whose series have the same length, objective and rows of W*: one
+  :func:`aqf._lockstep.lockstep_values` call, so the lanes of different subjects fill the
+  vector blocks together. A lane's value does not depend on the other lanes of the call
+  (:mod:`aqf._lockstep`), so each subject gets the values its own call gives, bit for bit;
+* the full passes (:meth:`Objective.evaluate` not memoised): one
+  :func:`aqf.objective.evaluate_many` call for the round, which counts, memoises and calls
+  back for each objective as its own ``evaluate`` does.
+
+So a subject's result equals ``aqf.identify`` of that subject alone bit for bit
+(tests/test_lockstep_fits.py), and does not depend on which subjects share its chunk. A
+pass that raises raises in its own subject's greenlet (:func:`evaluate_many` says how);
+a failing batched lanes call lets every subject of it make its own call. A shared
+callback sees each subject's passes in that subject's order, the subjects interleaved.
+
+Why greenlets and not generators: a generator can only suspend in its own frame, so every
+function between the objective and the fit (the search, four optimizers, the covariance,
+the scale fallback, scipy's L-BFGS-B and Brent loops calling back into Python) would have
+to become a generator, a second copy of Algorithm 3. A greenlet suspends the whole stack
+of the fit, scipy's frames included, so the fit stays the one code of ``aqf.identify``;
+a switch costs about a microsecond, against ~0.1 ms for a pass.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any, Callable, NamedTuple, Sequence
+
+import greenlet
+import numpy as np
+
+from . import _lockstep
+from .objective import Evaluation, Objective, evaluate_many
+
+__all__ = ["run_in_lockstep"]
+
+
+class _FullPass(NamedTuple):
+    """A subject waits for ``objective.evaluate(u)``."""
+
+    objective: Objective
+    u: np.ndarray
+
+
+class _Lanes(NamedTuple):
+    """A subject waits for ``lockstep_values(systems, z_lanes, rows, **options)``."""
+
+    systems: list
+    z_lanes: np.ndarray
+    rows: tuple
+    options: dict
+
+    def group(self) -> tuple:
+        """What lanes must share to run in one call: the sizes, the series length, the rows
+        of W* and the objective's options."""
+        S = self.systems[0]
+        return (S.n, S.m, S.q), self.z_lanes.shape[1:], self.rows, tuple(sorted(self.options.items()))
+
+
+class _Driver:
+    """What an objective made in a subject's greenlet hands its passes to."""
+
+    def __init__(self):
+        self.greenlet = greenlet.getcurrent()
+
+    def full_pass(self, objective: Objective, u: np.ndarray) -> Evaluation | None:
+        """``objective.evaluate(u)`` as the driver makes it; None: make it yourself (the driver
+        itself is asking, from :func:`evaluate_many`)."""
+        if greenlet.getcurrent() is self.greenlet:
+            return None
+        return self.greenlet.switch(_FullPass(objective, u))
+
+    def values(self, systems, z_lanes, rows, **options):
+        """``lockstep_values`` of these lanes with other subjects' lanes; None: make the call yourself."""
+        if greenlet.getcurrent() is self.greenlet:
+            return None
+        return self.greenlet.switch(_Lanes(list(systems), z_lanes, rows, options))
+
+
+def _outcome(call: Callable[[], Any]) -> Callable[[], tuple[str, Any]]:
+    def run():
+        try:
+            return "ok", call()
+        except Exception as exc:  # noqa: BLE001 - returned in order, as the one-by-one loop does
+            return "error", exc
+
+    return run
+
+
+class _Chunk:
+    """The subjects of one :func:`run_in_lockstep` call, their outcomes and their open requests."""
+
+    def __init__(self, calls: Sequence[Callable[[], Any]]):
+        driver = _Driver()
+        self.subjects = []
+        for call in calls:
+            g = greenlet.greenlet(_outcome(call))
+            g.lockstep_driver = driver
+            self.subjects.append(g)
+        self.outcomes: list[tuple[str, Any] | None] = [None] * len(calls)
+        self.requests: dict[int, _FullPass | _Lanes] = {}
+
+    def resume(self, i: int, answer=None, *, throw: BaseException | None = None) -> None:
+        """Run subject i until its next request (kept for the next round) or its end."""
+        g = self.subjects[i]
+        self._advance(i, g.throw(throw) if throw is not None else g.switch(answer))
+
+    def _advance(self, i: int, out) -> None:
+        if self.subjects[i].dead:
+            self.outcomes[i] = out
+        else:
+            self.requests[i] = out
+
+    def run(self) -> list[tuple[str, Any]]:
+        for i in range(len(self.subjects)):
+            self._advance(i, self.subjects[i].switch())
+        while self.requests:
+            batch, self.requests = self.requests, {}
+            self._serve_lanes({i: r for i, r in batch.items() if isinstance(r, _Lanes)})
+            self._serve_full_passes([i for i, r in batch.items() if isinstance(r, _FullPass)], batch)
+        return self.outcomes
+
+    def _serve_lanes(self, batch: dict[int, _Lanes]) -> None:
+        groups: dict[tuple, list[int]] = defaultdict(list)
+        for i, request in batch.items():
+            groups[request.group()].append(i)
+        for members in groups.values():
+            requests = [batch[i] for i in members]
+            first = requests[0]
+            try:
+                values, W = _lockstep.lockstep_values(
+                    [S for r in requests for S in r.systems], np.concatenate([r.z_lanes for r in requests]),
+                    first.rows, **first.options,
+                )  # fmt: skip
+            except Exception:  # noqa: BLE001 - each subject makes its own call and meets its own error
+                for i in members:
+                    self.resume(i, None)
+                continue
+            start = 0
+            for i, r in zip(members, requests):
+                end = start + len(r.systems)
+                self.resume(i, (values[start:end].copy(), W[start:end].copy()))
+                start = end
+
+    def _serve_full_passes(self, members: list[int], batch: dict) -> None:
+        """One :func:`evaluate_many` for the round; when it raises, the exception goes to the
+        subject it belongs to (the last one whose pass was counted) and the rest are served again."""
+        while members:
+            objectives = [batch[i].objective for i in members]
+            U = [batch[i].u for i in members]
+            counts = [obj.n_evaluations for obj in objectives]
+            try:
+                evaluations = evaluate_many(objectives, U)
+            except Exception as exc:  # noqa: BLE001 - handed to the subject whose pass raised
+                counted = [k for k, obj in enumerate(objectives) if obj.n_evaluations != counts[k]]
+                if not counted:  # raised before any pass: each subject makes its own
+                    for i in members:
+                        self.resume(i, None)
+                    return
+                failed = counted[-1]
+                for i, obj, u in zip(members[:failed], objectives, U):
+                    self.resume(i, obj.evaluate(u))  # memoised by evaluate_many: no pass, no count
+                self.resume(members[failed], throw=exc)
+                members = members[failed + 1 :]
+                continue
+            for i, evaluation in zip(members, evaluations):
+                self.resume(i, evaluation)
+            return
+
+
+def run_in_lockstep(calls: Sequence[Callable[[], Any]]) -> list[tuple[str, Any]]:
+    """Run the calls (each a whole fit, e.g. ``aqf.identify`` of one subject) in lockstep.
+
+    Returns, in the order of ``calls``, ``("ok", value)`` or ``("error", exception)`` for
+    each: what the call returns or raises when run alone.
+    """
+    return _Chunk(calls).run()
