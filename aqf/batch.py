@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from functools import partial
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any, Iterable, Literal, Sequence
 
+from ._lockstep_driver import run_in_lockstep
 from .errors import InputError
 from .identify import FitResult, identify
 
@@ -44,11 +46,14 @@ def _init_worker() -> None:
 
 
 def _fit_chunk(args) -> list[tuple[str, Any]]:
-    model, chunk, theta0, method, kwargs, errors = args
+    model, chunk, theta0, method, kwargs, lockstep = args
+    fits = [partial(identify, model, z, theta0, method=method, **kwargs) for z in chunk]
+    if lockstep:
+        return run_in_lockstep(fits)
     out: list[tuple[str, Any]] = []
-    for z in chunk:
+    for fit in fits:
         try:
-            out.append(("ok", identify(model, z, theta0, method=method, **kwargs)))
+            out.append(("ok", fit()))
         except Exception as exc:  # noqa: BLE001 - reported in order by the parent
             out.append(("error", exc))
     return out
@@ -69,6 +74,7 @@ def identify_many(
     errors: Literal["raise", "return"] = "raise",
     executor: Executor | None = None,
     mp_context: str | None = None,
+    lockstep: bool = True,
     **identify_kwargs,
 ) -> list[FitResult]:
     """Identify theta for every series (Algorithm 3 per subject-day), in parallel.
@@ -109,11 +115,11 @@ def identify_many(
         return []
 
     if executor is None and (n_jobs == 1 or len(items) == 1):
-        raw = _fit_chunk((model, items, theta0, method, identify_kwargs, errors))
+        raw = _fit_chunk((model, items, theta0, method, identify_kwargs, lockstep))
     else:
         workers = n_jobs if executor is None else max(1, getattr(executor, "_max_workers", n_jobs))
         size = chunksize or max(1, -(-len(items) // (4 * workers)))
-        tasks = [(model, c, theta0, method, identify_kwargs, errors) for c in _chunks(items, size)]
+        tasks = [(model, c, theta0, method, identify_kwargs, lockstep) for c in _chunks(items, size)]
         if executor is not None:
             parts = list(executor.map(_fit_chunk, tasks))
         else:
