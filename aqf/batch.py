@@ -1,14 +1,24 @@
 """Batch identification: many subject-days on all cores of one machine.
 
-``identify_many(model, [z1, z2, ...])`` runs :func:`aqf.identify` on every series in a
-process pool (one process per core by default), in chunks of consecutive series per task
-to amortise the inter-process traffic, and returns the results in the order of the input.
-Each fit is the same sequence of floating-point operations as a one-by-one call in this
-process (same code, same compiled kernels, single-threaded BLAS in the workers), so the
-results are equal bit for bit and do not depend on ``n_jobs`` or the chunking.
+``identify_many(model, [z1, z2, ...])`` fits every series in a process pool (one process
+per core by default), in chunks of consecutive series per task to amortise the
+inter-process traffic, and returns the results in the order of the input.
 
-Workers are started with :func:`aqf.warmup` as their initializer, so no fit pays the
-kernel compile / cache-load latency.
+The subjects of a chunk run in lockstep (:mod:`aqf._lockstep_driver`): each runs the
+unchanged :func:`aqf.identify` in a greenlet of its own, and whenever all of them wait on
+a filter pass, the chunk's value-only search lanes go into one compiled
+:func:`aqf._lockstep.lockstep_values` call (the series of the same length together) and
+its full passes into one :func:`aqf.objective.evaluate_many`. A lane's value does not
+depend on the other lanes of the call and each full pass is the subject's own, so each
+fit is the same sequence of floating-point operations as a one-by-one call in this
+process (same code, same compiled kernels, single-threaded BLAS in the workers): the
+results are equal bit for bit and do not depend on ``n_jobs``, the chunking or
+``lockstep`` (tests/test_batch.py, tests/test_lockstep_fits.py).
+
+The pool forks from this process where the platform allows, after :func:`aqf.warmup` has
+compiled or loaded the kernels here, so the workers inherit them and skip their own
+warmup; workers started by "spawn" or "forkserver" run :func:`aqf.warmup` as their
+initializer. Either way no fit pays the kernel compile / cache-load latency.
 """
 
 from __future__ import annotations
@@ -25,6 +35,14 @@ from .identify import FitResult, identify
 
 __all__ = ["identify_many"]
 
+#: Subjects fitted in lockstep at once (a chunk holds several such groups). Each live fit
+#: holds about 0.2 MB; at 64 a round of the local optimizers brings ~17 full passes and
+#: the start search ~240 lanes to one call (4-lane vector blocks, aqf._lockstep). The CPU
+#: per fit measured the same from 8 to 192 (docs/performance.md).
+LOCKSTEP_GROUP = 64
+#: Most tasks per worker by default: enough to balance the workers' loads.
+_TASKS_PER_WORKER = 4
+
 
 def _limit_blas_threads() -> None:
     """One BLAS thread per worker: the pool already uses every core."""
@@ -38,18 +56,20 @@ def _limit_blas_threads() -> None:
         pass
 
 
-def _init_worker() -> None:
+def _init_worker(inherits_kernels: bool) -> None:
+    """BLAS on one thread; the kernels compiled or loaded, unless forked from a parent that has them."""
     _limit_blas_threads()
-    from .warmup import warmup
+    if not inherits_kernels:
+        from .warmup import warmup
 
-    warmup()
+        warmup()
 
 
 def _fit_chunk(args) -> list[tuple[str, Any]]:
     model, chunk, theta0, method, kwargs, lockstep = args
     fits = [partial(identify, model, z, theta0, method=method, **kwargs) for z in chunk]
     if lockstep:
-        return run_in_lockstep(fits)
+        return [out for group in _chunks(fits, LOCKSTEP_GROUP) for out in run_in_lockstep(group)]
     out: list[tuple[str, Any]] = []
     for fit in fits:
         try:
@@ -61,6 +81,13 @@ def _fit_chunk(args) -> list[tuple[str, Any]]:
 
 def _chunks(items: list, size: int) -> list[list]:
     return [items[i : i + size] for i in range(0, len(items), size)]
+
+
+def _default_chunksize(n: int, workers: int) -> int:
+    """Series per task: up to :data:`_TASKS_PER_WORKER` tasks per worker, fewer when that
+    leaves less than :data:`LOCKSTEP_GROUP` series per task."""
+    tasks = min(_TASKS_PER_WORKER, max(1, -(-n // (workers * LOCKSTEP_GROUP))))
+    return max(1, -(-n // (workers * tasks)))
 
 
 def identify_many(
@@ -88,7 +115,8 @@ def identify_many(
         (theta0 None: ``model.default_theta0()``; ``tz=`` for naive timestamps).
     n_jobs : worker processes; default ``os.cpu_count()``. 1 (or a single series) fits in
         this process.
-    chunksize : series per task; default about len(series) / (4 n_jobs), at least 1.
+    chunksize : series per task; default len(series) / (4 n_jobs), or fewer tasks (at
+        least one per worker) when that leaves less than :data:`LOCKSTEP_GROUP` per task.
     errors : "raise" re-raises the first failing series' error (in input order) after
         the batch; "return" puts the exception object in that series' place.
     executor : an existing executor to use (e.g. a long-lived pool whose workers were
@@ -96,6 +124,10 @@ def identify_many(
     mp_context : start method of the pool ("fork", "forkserver", "spawn"); default "fork"
         where available (workers inherit the loaded kernels), else the platform default.
         Use "forkserver" from a multi-threaded parent.
+    lockstep : True (default): the subjects of a chunk in lockstep (module docstring);
+        False: ``aqf.identify`` one subject after the other. The results are the same bit
+        for bit; a ``callback`` sees each subject's passes in order either way, the
+        subjects of a chunk interleaved under lockstep.
 
     Returns
     -------
@@ -118,7 +150,7 @@ def identify_many(
         raw = _fit_chunk((model, items, theta0, method, identify_kwargs, lockstep))
     else:
         workers = n_jobs if executor is None else max(1, getattr(executor, "_max_workers", n_jobs))
-        size = chunksize or max(1, -(-len(items) // (4 * workers)))
+        size = chunksize or _default_chunksize(len(items), workers)
         tasks = [(model, c, theta0, method, identify_kwargs, lockstep) for c in _chunks(items, size)]
         if executor is not None:
             parts = list(executor.map(_fit_chunk, tasks))
@@ -129,7 +161,10 @@ def identify_many(
             if mp_context is None and "fork" in multiprocessing.get_all_start_methods():
                 mp_context = "fork"
             ctx = multiprocessing.get_context(mp_context)
-            with ProcessPoolExecutor(max_workers=min(n_jobs, len(tasks)), mp_context=ctx, initializer=_init_worker) as ex:
+            forked = ctx.get_start_method() == "fork"
+            with ProcessPoolExecutor(
+                max_workers=min(n_jobs, len(tasks)), mp_context=ctx, initializer=_init_worker, initargs=(forked,)
+            ) as ex:
                 parts = list(ex.map(_fit_chunk, tasks))
         raw = [r for part in parts for r in part]
 
