@@ -13,9 +13,9 @@ requests together and resumes each subject with its own answer:
   :func:`aqf._lockstep.lockstep_values` call, so the lanes of different subjects fill the
   vector blocks together. A lane's value does not depend on the other lanes of the call
   (:mod:`aqf._lockstep`), so each subject gets the values its own call gives, bit for bit;
-* the full passes (:meth:`Objective.evaluate` not memoised): one
-  :func:`aqf.objective.evaluate_many` call for the round, which counts, memoises and calls
-  back for each objective as its own ``evaluate`` does.
+* the full passes (:meth:`Objective.evaluate` not memoised) of all subjects with the same
+  series shape, method and parameters: one :func:`aqf.objective.evaluate_many` call,
+  which counts, memoises and calls back for each objective as its own ``evaluate`` does.
 
 So a subject's result equals ``aqf.identify`` of that subject alone bit for bit
 (tests/test_lockstep_fits.py), and does not depend on which subjects share its chunk. A
@@ -39,10 +39,10 @@ from typing import Any, Callable, NamedTuple, Sequence
 import greenlet
 import numpy as np
 
-from . import _lockstep
+from ._lockstep import lockstep_values
 from .objective import Evaluation, Objective, evaluate_many
 
-__all__ = ["run_in_lockstep"]
+__all__ = ["outcome", "run_in_lockstep"]
 
 
 class _FullPass(NamedTuple):
@@ -50,6 +50,14 @@ class _FullPass(NamedTuple):
 
     objective: Objective
     u: np.ndarray
+
+    def group(self) -> tuple:
+        """What full passes share in one :func:`evaluate_many` call: the series' shape, the
+        rows of W*, the number of parameters, the method and its options (what a compiled
+        multi-lane pass needs to be alike)."""
+        obj = self.objective
+        model = obj.problem.model
+        return obj.problem.z.shape, obj.problem.structure.rows, len(self.u), obj.method, obj.burn_in, model.noise_parameter
 
 
 class _Lanes(NamedTuple):
@@ -87,7 +95,9 @@ class _Driver:
         return self.greenlet.switch(_Lanes(list(systems), z_lanes, rows, options))
 
 
-def _outcome(call: Callable[[], Any]) -> Callable[[], tuple[str, Any]]:
+def outcome(call: Callable[[], Any]) -> Callable[[], tuple[str, Any]]:
+    """The call made to return ``("ok", value)`` or ``("error", exception)`` instead of raising."""
+
     def run():
         try:
             return "ok", call()
@@ -104,7 +114,7 @@ class _Chunk:
         driver = _Driver()
         self.subjects = []
         for call in calls:
-            g = greenlet.greenlet(_outcome(call))
+            g = greenlet.greenlet(outcome(call))
             g.lockstep_driver = driver
             self.subjects.append(g)
         self.outcomes: list[tuple[str, Any] | None] = [None] * len(calls)
@@ -126,38 +136,37 @@ class _Chunk:
             self._advance(i, self.subjects[i].switch())
         while self.requests:
             batch, self.requests = self.requests, {}
-            self._serve_lanes({i: r for i, r in batch.items() if isinstance(r, _Lanes)})
-            self._serve_full_passes([i for i, r in batch.items() if isinstance(r, _FullPass)], batch)
+            for members in _groups(batch, _Lanes):
+                self._serve_lanes([batch[i] for i in members], members)
+            for members in _groups(batch, _FullPass):
+                self._serve_full_passes([batch[i] for i in members], members)
         return self.outcomes
 
-    def _serve_lanes(self, batch: dict[int, _Lanes]) -> None:
-        groups: dict[tuple, list[int]] = defaultdict(list)
-        for i, request in batch.items():
-            groups[request.group()].append(i)
-        for members in groups.values():
-            requests = [batch[i] for i in members]
-            first = requests[0]
-            try:
-                values, W = _lockstep.lockstep_values(
-                    [S for r in requests for S in r.systems], np.concatenate([r.z_lanes for r in requests]),
-                    first.rows, **first.options,
-                )  # fmt: skip
-            except Exception:  # noqa: BLE001 - each subject makes its own call and meets its own error
-                for i in members:
-                    self.resume(i, None)
-                continue
-            start = 0
-            for i, r in zip(members, requests):
-                end = start + len(r.systems)
-                self.resume(i, (values[start:end].copy(), W[start:end].copy()))
-                start = end
+    def _serve_lanes(self, requests: list[_Lanes], members: list[int]) -> None:
+        """One lockstep_values call for the lanes of one group, each subject resumed with its own."""
+        first = requests[0]
+        try:
+            values, W = lockstep_values(
+                [S for r in requests for S in r.systems], np.concatenate([r.z_lanes for r in requests]),
+                first.rows, **first.options,
+            )  # fmt: skip
+        except Exception:  # noqa: BLE001 - each subject makes its own call and meets its own error
+            for i in members:
+                self.resume(i, None)
+            return
+        start = 0
+        for i, r in zip(members, requests):
+            end = start + len(r.systems)
+            self.resume(i, (values[start:end].copy(), W[start:end].copy()))
+            start = end
 
-    def _serve_full_passes(self, members: list[int], batch: dict) -> None:
-        """One :func:`evaluate_many` for the round; when it raises, the exception goes to the
-        subject it belongs to (the last one whose pass was counted) and the rest are served again."""
+    def _serve_full_passes(self, requests: list[_FullPass], members: list[int]) -> None:
+        """One :func:`evaluate_many` for the full passes of one group; when it raises, the
+        exception goes to the subject it belongs to (the last one whose pass was counted)
+        and the rest are served again."""
         while members:
-            objectives = [batch[i].objective for i in members]
-            U = [batch[i].u for i in members]
+            objectives = [r.objective for r in requests]
+            U = [r.u for r in requests]
             counts = [obj.n_evaluations for obj in objectives]
             try:
                 evaluations = evaluate_many(objectives, U)
@@ -171,11 +180,20 @@ class _Chunk:
                 for i, obj, u in zip(members[:failed], objectives, U):
                     self.resume(i, obj.evaluate(u))  # memoised by evaluate_many: no pass, no count
                 self.resume(members[failed], throw=exc)
-                members = members[failed + 1 :]
+                requests, members = requests[failed + 1 :], members[failed + 1 :]
                 continue
             for i, evaluation in zip(members, evaluations):
                 self.resume(i, evaluation)
             return
+
+
+def _groups(batch: dict[int, Any], kind: type) -> list[list[int]]:
+    """The subjects waiting on a request of this kind, by the request's group, in order."""
+    groups: dict[tuple, list[int]] = defaultdict(list)
+    for i, request in batch.items():
+        if isinstance(request, kind):
+            groups[request.group()].append(i)
+    return list(groups.values())
 
 
 def run_in_lockstep(calls: Sequence[Callable[[], Any]]) -> list[tuple[str, Any]]:

@@ -29,7 +29,7 @@ from functools import partial
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any, Iterable, Literal, Sequence
 
-from ._lockstep_driver import run_in_lockstep
+from ._lockstep_driver import outcome, run_in_lockstep
 from .errors import InputError
 from .identify import FitResult, identify
 
@@ -70,13 +70,7 @@ def _fit_chunk(args) -> list[tuple[str, Any]]:
     fits = [partial(identify, model, z, theta0, method=method, **kwargs) for z in chunk]
     if lockstep:
         return [out for group in _chunks(fits, LOCKSTEP_GROUP) for out in run_in_lockstep(group)]
-    out: list[tuple[str, Any]] = []
-    for fit in fits:
-        try:
-            out.append(("ok", fit()))
-        except Exception as exc:  # noqa: BLE001 - reported in order by the parent
-            out.append(("error", exc))
-    return out
+    return [outcome(fit)() for fit in fits]
 
 
 def _chunks(items: list, size: int) -> list[list]:

@@ -2,8 +2,9 @@
 
 numba compiles :mod:`aqf._kernels` on the first call on a machine (~20 s) and loads the
 cached machine code on later ones (a fraction of a second, docs/performance.md). A
-worker process calls :func:`warmup` when it starts (``aqf.identify_many``'s pool, the
-service's executors, the Docker image build) so that no fit pays either latency.
+worker process calls :func:`warmup` when it starts (the service's executors, the Docker
+image build, ``aqf.identify_many``'s workers when not forked from a parent that has
+called it) so that no fit pays either latency.
 """
 
 from __future__ import annotations

@@ -178,3 +178,20 @@ def test_identify_many_lockstep_and_one_by_one_workers_agree():
         [("error" if isinstance(x, Exception) else "ok", x) for x in a],
         [("error" if isinstance(x, Exception) else "ok", x) for x in b],
     )
+
+
+def test_a_batched_call_that_raises_before_any_pass_lets_each_subject_make_its_own(monkeypatch):
+    # a compiled evaluate_many or lockstep_values may refuse a batch before touching any
+    # objective: every subject then makes its own pass, and the fits are unchanged
+    from aqf import _lockstep_driver
+
+    def refuse(*args, **kwargs):
+        raise ValueError("batch refused")
+
+    model = aqf.Drcm4()
+    days = [_subject(seed, 288, THETA_TRUE, gap=seed == 1, empty=False) for seed in range(3)]
+    calls = [partial(aqf.identify, model, z) for z in days]
+    alone = _one_by_one(calls)
+    monkeypatch.setattr(_lockstep_driver, "evaluate_many", refuse)
+    monkeypatch.setattr(_lockstep_driver, "lockstep_values", refuse)
+    _assert_outcomes_equal(run_in_lockstep(calls), alone)
