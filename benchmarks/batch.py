@@ -16,7 +16,7 @@ The lockstep path is compared with the one-by-one path twice, side by side in th
   A B B A: the CPU per fit of each is the smaller of its two;
 * in this process (``time.thread_time``, BLAS one thread), on every
   ``n_subjects / _SAMPLE``-th series: ``identify_many(..., n_jobs=1)`` (those subjects in
-  one lockstep chunk) against ``aqf.identify`` one by one, interleaved, best of
+  lockstep groups) against ``aqf.identify`` one by one, interleaved, best of
   :data:`_ROUNDS` each.
 
 The last line is the worker CPU of the lockstep batch against ``aqf.identify`` alone.
@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 import aqf
+from aqf.batch import LOCKSTEP_GROUP
 
 from .check import Settings, Target, at_least
 from .speed import SEED, THETA0, THETA_TRUE
@@ -38,10 +39,11 @@ from .speed import SEED, THETA0, THETA_TRUE
 #: and per core.
 RATE = 600.0
 RATE_PER_CORE = 300.0
-#: the subjects of the in-process comparison, evenly spaced over the batch.
-_SAMPLE = 100
+#: the subjects of the in-process comparison, evenly spaced over the batch (a fifth of the
+#: 2000: the mean passes per fit of a sample of 100 differ from the batch's by up to 4 %).
+_SAMPLE = 400
 #: interleaved rounds of the in-process comparison.
-_ROUNDS = 3
+_ROUNDS = 2
 
 
 def _children_cpu() -> float:
@@ -56,19 +58,19 @@ def _pool_batch(model, series, n_jobs: int, lockstep: bool) -> tuple[float, floa
     return time.perf_counter() - t0, _children_cpu() - c0, fits
 
 
-def _in_process(model, sample) -> tuple[float, float]:
-    """CPU per fit in this process: the sample in one lockstep chunk, and one by one."""
+def _in_process(model, sample) -> tuple[float, float, float]:
+    """CPU per fit in this process: the sample in lockstep chunks, and one by one; the
+    sample's mean passes per fit."""
     lock, alone = [], []
     for _ in range(_ROUNDS):
         t0 = time.thread_time()
         aqf.identify_many(model, sample, THETA0, n_jobs=1)
         t1 = time.thread_time()
-        for z in sample:
-            aqf.identify(model, z, THETA0)
+        fits = [aqf.identify(model, z, THETA0) for z in sample]
         t2 = time.thread_time()
         lock.append((t1 - t0) / len(sample))
         alone.append((t2 - t1) / len(sample))
-    return min(lock), min(alone)
+    return min(lock), min(alone), float(np.mean([f.n_evaluations for f in fits]))
 
 
 def targets(settings: Settings) -> list[Target]:
@@ -83,7 +85,7 @@ def targets(settings: Settings) -> list[Target]:
     wall, cpu, fits = min(runs[True], key=lambda r: r[1])
     cpu_fit, cpu_alone_fit = cpu / K, min(r[1] for r in runs[False]) / K
     sample = series[:: max(1, K // _SAMPLE)]
-    lock_here, alone_here = _in_process(model, sample)
+    lock_here, alone_here, sample_passes = _in_process(model, sample)
     passes = float(np.mean([f.n_evaluations for f in fits]))
     how = f"{K} one-day subjects, n_jobs = {J}, {passes:.1f} passes per fit on average"
     return [
@@ -108,11 +110,11 @@ def targets(settings: Settings) -> list[Target]:
         at_least(
             "lockstep in one process: identify one by one / identify_many(n_jobs=1) CPU per fit", alone_here / lock_here,
             1.0, f"{alone_here * 1e3:.2f} vs {lock_here * 1e3:.2f} ms per fit on {len(sample)} of the series "
-            f"(one lockstep chunk), best of {_ROUNDS} interleaved rounds",
+            f"(lockstep groups of {LOCKSTEP_GROUP}), best of {_ROUNDS} interleaved rounds",
         ),  # fmt: skip
         at_least(
             "identify_many speed-up: one-by-one identify CPU / worker CPU per fit", alone_here / cpu_fit, 1.0,
             f"{alone_here * 1e3:.2f} ms per fit one by one in this process ({len(sample)} of the series, evenly "
-            f"spaced) vs {cpu_fit * 1e3:.2f} ms in the lockstep workers",
+            f"spaced, {sample_passes:.1f} passes per fit) vs {cpu_fit * 1e3:.2f} ms in the lockstep workers",
         ),
     ]
