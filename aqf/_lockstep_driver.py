@@ -22,13 +22,16 @@ So a subject's result equals ``aqf.identify`` of that subject alone bit for bit
 pass that raises raises in its own subject's greenlet (:func:`evaluate_many` says how);
 a failing batched lanes call lets every subject of it make its own call. A shared
 callback sees each subject's passes in that subject's order, the subjects interleaved.
+The other passes stay in the subject's greenlet: :meth:`Objective.value_only` (the
+bracketing scale fallback; its numpy sums agree with the lockstep lanes only to 1e-12),
+the likelihood gradients of the MLE covariance and the innovation variances.
 
 Why greenlets and not generators: a generator can only suspend in its own frame, so every
 function between the objective and the fit (the search, four optimizers, the covariance,
 the scale fallback, scipy's L-BFGS-B and Brent loops calling back into Python) would have
 to become a generator, a second copy of Algorithm 3. A greenlet suspends the whole stack
 of the fit, scipy's frames included, so the fit stays the one code of ``aqf.identify``;
-a switch costs about a microsecond, against ~0.1 ms for a pass.
+a switch there and back costs 0.7 us (docs/performance.md), against ~0.1 ms for a pass.
 """
 
 from __future__ import annotations
