@@ -195,3 +195,33 @@ def test_a_batched_call_that_raises_before_any_pass_lets_each_subject_make_its_o
     monkeypatch.setattr(_lockstep_driver, "evaluate_many", refuse)
     monkeypatch.setattr(_lockstep_driver, "lockstep_values", refuse)
     _assert_outcomes_equal(run_in_lockstep(calls), alone)
+
+
+#: The most lanes one subject's first search round has (theta0, the moment estimate and four
+#: grid cells; two more moment candidates with R estimated: docs/performance.md).
+_MOST_FIRST_ROUND_LANES = 8
+
+
+def test_subjects_of_one_length_share_calls_and_lengths_do_not_mix(monkeypatch):
+    from aqf import _lockstep, _lockstep_driver
+
+    lanes_calls, full_calls = [], []
+
+    def record_lanes(systems, z_lanes, rows, **options):
+        lanes_calls.append((len(systems), z_lanes.shape[1]))
+        return _lockstep.lockstep_values(systems, z_lanes, rows, **options)
+
+    def record_full(objectives, U):
+        full_calls.append([obj.problem.z.shape for obj in objectives])
+        return evaluate_many(objectives, U)
+
+    monkeypatch.setattr(_lockstep_driver, "lockstep_values", record_lanes)
+    monkeypatch.setattr(_lockstep_driver, "evaluate_many", record_full)
+    model = aqf.Drcm4()
+    days = [_subject(seed, N, THETA_TRUE, gap=False, empty=False) for seed, N in enumerate([288, 144] * 3)]
+    run_in_lockstep([partial(aqf.identify, model, z) for z in days])
+    first_round = lanes_calls[:2]  # the first search round of every subject: one call per length
+    assert sorted(N for _, N in first_round) == [144, 288]
+    assert all(lanes > _MOST_FIRST_ROUND_LANES for lanes, _ in first_round)  # three subjects' lanes each
+    assert all(len(set(shapes)) == 1 for shapes in full_calls)
+    assert max(len(shapes) for shapes in full_calls) == 3  # the three subjects of a length together
