@@ -13,10 +13,11 @@ depend on the other lanes of the call and each full pass is the subject's own, s
 fit is the same sequence of floating-point operations as a one-by-one call in this
 process (same code, same compiled kernels, single-threaded BLAS in the workers): the
 results are equal bit for bit and do not depend on ``n_jobs``, the chunking or
-``lockstep`` (tests/test_batch.py, tests/test_lockstep_fits.py). On this code the
-lockstep halves the CPU of the compiled search lanes (about 2 % of a fit) and a fit costs
-what it costs one by one within the noise of a loaded machine (docs/performance.md); the
-full passes, half of a fit, go through :func:`aqf.objective.evaluate_many` one by one.
+``lockstep`` (tests/test_batch.py, tests/test_lockstep_fits.py). The lockstep halves
+the CPU of the compiled search lanes, and :func:`aqf.objective.evaluate_many` runs the
+full passes of a round as lanes of one compiled call: in groups of 64 a fit cost 2.82 ms
+of CPU against 3.90 ms one by one (1.38x, ``python -m benchmarks.lockstep_fits``,
+docs/performance.md).
 
 The pool forks from this process where the platform allows, after :func:`aqf.warmup` has
 compiled or loaded the kernels here, so the workers inherit them and skip their own
@@ -40,8 +41,9 @@ __all__ = ["identify_many"]
 
 #: Subjects fitted in lockstep at once (a chunk holds several such groups). Each live fit
 #: holds about 0.2 MB; at 64 a round of the local optimizers brings ~26 full passes and
-#: the start search ~230 lanes to one call (4-lane vector blocks, aqf._lockstep). The CPU
-#: per fit measured the same from 4 to 192 (docs/performance.md).
+#: the start search ~230 lanes to one call (4-lane vector blocks, aqf._lockstep). With
+#: the full passes in compiled lanes, groups of 64 saved more CPU than groups of 8 (1.38x
+#: against 1.29x one by one, docs/performance.md).
 LOCKSTEP_GROUP = 64
 #: Most tasks per worker by default: enough to balance the workers' loads.
 _TASKS_PER_WORKER = 4
