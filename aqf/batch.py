@@ -1,14 +1,28 @@
 """Batch identification: many subject-days on all cores of one machine.
 
-``identify_many(model, [z1, z2, ...])`` runs :func:`aqf.identify` on every series in a
-process pool (one process per core by default), in chunks of consecutive series per task
-to amortise the inter-process traffic, and returns the results in the order of the input.
-Each fit is the same sequence of floating-point operations as a one-by-one call in this
-process (same code, same compiled kernels, single-threaded BLAS in the workers), so the
-results are equal bit for bit and do not depend on ``n_jobs`` or the chunking.
+``identify_many(model, [z1, z2, ...])`` fits every series in a process pool (one process
+per core by default), in chunks of consecutive series per task to amortise the
+inter-process traffic, and returns the results in the order of the input.
 
-Workers are started with :func:`aqf.warmup` as their initializer, so no fit pays the
-kernel compile / cache-load latency.
+The subjects of a chunk run in lockstep (:mod:`aqf._lockstep_driver`): each runs the
+unchanged :func:`aqf.identify` in a greenlet of its own, and whenever all of them wait on
+a filter pass, the chunk's value-only search lanes go into one compiled
+:func:`aqf._lockstep.lockstep_values` call (the series of the same length together) and
+its full passes into one :func:`aqf.objective.evaluate_many`. A lane's value does not
+depend on the other lanes of the call and each full pass is the subject's own, so each
+fit is the same sequence of floating-point operations as a one-by-one call in this
+process (same code, same compiled kernels, single-threaded BLAS in the workers): the
+results are equal bit for bit and do not depend on ``n_jobs``, the chunking or
+``lockstep`` (tests/test_batch.py, tests/test_lockstep_fits.py). The lockstep halves
+the CPU of the compiled search lanes, and :func:`aqf.objective.evaluate_many` runs the
+full passes of a round as lanes of one compiled call: in groups of 64 a fit cost 2.82 ms
+of CPU against 3.90 ms one by one (1.38x, ``python -m benchmarks.lockstep_fits``,
+docs/performance.md).
+
+The pool forks from this process where the platform allows, after :func:`aqf.warmup` has
+compiled or loaded the kernels here, so the workers inherit them and skip their own
+warmup; workers started by "spawn" or "forkserver" run :func:`aqf.warmup` as their
+initializer. Either way no fit pays the kernel compile / cache-load latency.
 """
 
 from __future__ import annotations
@@ -16,12 +30,23 @@ from __future__ import annotations
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
+from functools import partial
 from typing import Any, Iterable, Literal, Sequence
 
+from ._lockstep_driver import outcome, run_in_lockstep
 from .errors import InputError
 from .identify import FitResult, identify
 
 __all__ = ["identify_many"]
+
+#: Subjects fitted in lockstep at once (a chunk holds several such groups). Each live fit
+#: holds about 0.2 MB; at 64 a round of the local optimizers brings ~26 full passes and
+#: the start search ~230 lanes to one call (4-lane vector blocks, aqf._lockstep). With
+#: the full passes in compiled lanes, groups of 64 saved more CPU than groups of 8 (1.38x
+#: against 1.29x one by one, docs/performance.md).
+LOCKSTEP_GROUP = 64
+#: Most tasks per worker by default: enough to balance the workers' loads.
+_TASKS_PER_WORKER = 4
 
 
 def _limit_blas_threads() -> None:
@@ -36,26 +61,32 @@ def _limit_blas_threads() -> None:
         pass
 
 
-def _init_worker() -> None:
+def _init_worker(inherits_kernels: bool) -> None:
+    """BLAS on one thread; the kernels compiled or loaded, unless forked from a parent that has them."""
     _limit_blas_threads()
-    from .warmup import warmup
+    if not inherits_kernels:
+        from .warmup import warmup
 
-    warmup()
+        warmup()
 
 
 def _fit_chunk(args) -> list[tuple[str, Any]]:
-    model, chunk, theta0, method, kwargs, errors = args
-    out: list[tuple[str, Any]] = []
-    for z in chunk:
-        try:
-            out.append(("ok", identify(model, z, theta0, method=method, **kwargs)))
-        except Exception as exc:  # noqa: BLE001 - reported in order by the parent
-            out.append(("error", exc))
-    return out
+    model, chunk, theta0, method, kwargs, lockstep = args
+    fits = [partial(identify, model, z, theta0, method=method, **kwargs) for z in chunk]
+    if lockstep:
+        return [out for group in _chunks(fits, LOCKSTEP_GROUP) for out in run_in_lockstep(group)]
+    return [outcome(fit)() for fit in fits]
 
 
 def _chunks(items: list, size: int) -> list[list]:
     return [items[i : i + size] for i in range(0, len(items), size)]
+
+
+def _default_chunksize(n: int, workers: int) -> int:
+    """Series per task: up to :data:`_TASKS_PER_WORKER` tasks per worker, fewer when that
+    leaves less than :data:`LOCKSTEP_GROUP` series per task."""
+    tasks = min(_TASKS_PER_WORKER, max(1, -(-n // (workers * LOCKSTEP_GROUP))))
+    return max(1, -(-n // (workers * tasks)))
 
 
 def identify_many(
@@ -69,6 +100,7 @@ def identify_many(
     errors: Literal["raise", "return"] = "raise",
     executor: Executor | None = None,
     mp_context: str | None = None,
+    lockstep: bool = True,
     **identify_kwargs,
 ) -> list[FitResult]:
     """Identify theta for every series (Algorithm 3 per subject-day), in parallel.
@@ -82,7 +114,8 @@ def identify_many(
         (theta0 None: ``model.default_theta0()``; ``tz=`` for naive timestamps).
     n_jobs : worker processes; default ``os.cpu_count()``. 1 (or a single series) fits in
         this process.
-    chunksize : series per task; default about len(series) / (4 n_jobs), at least 1.
+    chunksize : series per task; default len(series) / (4 n_jobs), or fewer tasks (at
+        least one per worker) when that leaves less than :data:`LOCKSTEP_GROUP` per task.
     errors : "raise" re-raises the first failing series' error (in input order) after
         the batch; "return" puts the exception object in that series' place.
     executor : an existing executor to use (e.g. a long-lived pool whose workers were
@@ -90,6 +123,10 @@ def identify_many(
     mp_context : start method of the pool ("fork", "forkserver", "spawn"); default "fork"
         where available (workers inherit the loaded kernels), else the platform default.
         Use "forkserver" from a multi-threaded parent.
+    lockstep : True (default): the subjects of a chunk in lockstep (module docstring);
+        False: ``aqf.identify`` one subject after the other. The results are the same bit
+        for bit; a ``callback`` sees each subject's passes in order either way, the
+        subjects of a chunk interleaved under lockstep.
 
     Returns
     -------
@@ -109,11 +146,11 @@ def identify_many(
         return []
 
     if executor is None and (n_jobs == 1 or len(items) == 1):
-        raw = _fit_chunk((model, items, theta0, method, identify_kwargs, errors))
+        raw = _fit_chunk((model, items, theta0, method, identify_kwargs, lockstep))
     else:
         workers = n_jobs if executor is None else max(1, getattr(executor, "_max_workers", n_jobs))
-        size = chunksize or max(1, -(-len(items) // (4 * workers)))
-        tasks = [(model, c, theta0, method, identify_kwargs, errors) for c in _chunks(items, size)]
+        size = chunksize or _default_chunksize(len(items), workers)
+        tasks = [(model, c, theta0, method, identify_kwargs, lockstep) for c in _chunks(items, size)]
         if executor is not None:
             parts = list(executor.map(_fit_chunk, tasks))
         else:
@@ -123,7 +160,10 @@ def identify_many(
             if mp_context is None and "fork" in multiprocessing.get_all_start_methods():
                 mp_context = "fork"
             ctx = multiprocessing.get_context(mp_context)
-            with ProcessPoolExecutor(max_workers=min(n_jobs, len(tasks)), mp_context=ctx, initializer=_init_worker) as ex:
+            forked = ctx.get_start_method() == "fork"
+            with ProcessPoolExecutor(
+                max_workers=min(n_jobs, len(tasks)), mp_context=ctx, initializer=_init_worker, initargs=(forked,)
+            ) as ex:
                 parts = list(ex.map(_fit_chunk, tasks))
         raw = [r for part in parts for r in part]
 
