@@ -154,6 +154,21 @@ def ljung_box(x: np.ndarray, lags: int | None = None) -> Whiteness:
     return Whiteness(float(q), float(chdtrc(lags, q)), lags, mean, squares / (n - 1))
 
 
+
+def _filter_pass(model, theta, z, start, tz):
+    """The problem of the series (on the model's grid, prepared for the estimate), the filter
+    pass at theta without sensitivities, and the start (the series' first timestamp when
+    ``start`` is None): what :func:`estimate` and :func:`estimate_summary` both begin with."""
+    z, first = on_model_grid(model, z, tz=tz)
+    start = first if start is None else start
+    problem = prepare(model, z, purpose="estimate")
+    theta = check_theta(theta, len(problem.model.param_names))
+    system, run = run_filter(problem, theta, sensitivities=False)
+    if system.m != 1:
+        raise InputError("estimate summarises a series with one output", field="model")
+    return problem, system, run, start
+
+
 def estimate(
     model: ParametrisedModel, theta, z, start: datetime | None = None, *, smooth: bool = False,
     tau: float | None = None, tz: str | tzinfo | None = None,
@@ -181,13 +196,7 @@ def estimate(
     -------
     Estimate
     """
-    z, first = on_model_grid(model, z, tz=tz)
-    start = first if start is None else start
-    problem = prepare(model, z, purpose="estimate")
-    theta = check_theta(theta, len(problem.model.param_names))
-    system, run = run_filter(problem, theta, sensitivities=False)
-    if system.m != 1:
-        raise InputError("estimate summarises a series with one output", field="model")
+    problem, system, run, start = _filter_pass(model, theta, z, start, tz)
     x_f, P_f, std_innov = _filtered(problem.z[:, 0], system.H[0], run)
     readout = problem.model.readout
     mean, mean_std = _component(readout.daily_mean, x_f, P_f)
@@ -239,13 +248,7 @@ def estimate_summary(
     where the smoother's carry its own roundings: they differ by about 1e-13 C
     (tests/tolerances.py ``RTOL_SMOOTHED_MEAN_IDENTITY``).
     """
-    z, first = on_model_grid(model, z, tz=tz)
-    start = first if start is None else start
-    problem = prepare(model, z, purpose="estimate")
-    theta = check_theta(theta, len(problem.model.param_names))
-    system, run = run_filter(problem, theta, sensitivities=False)
-    if system.m != 1:
-        raise InputError("estimate summarises a series with one output", field="model")
+    problem, system, run, start = _filter_pass(model, theta, z, start, tz)
     N = problem.z.shape[0]
     x_last, P_last, std_innov = _filtered(problem.z[:, 0], system.H[0], run, last_only=True)
     readout = problem.model.readout

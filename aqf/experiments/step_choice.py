@@ -16,13 +16,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from datetime import date
 
-import numpy as np
 
 from .days import START, simulate_week
+from ._runs import rate, run_tasks
 
 NAMES = ("K=1", "K=2", "K=3", "drift", "step")
 #: The first day at the new level in the step weeks.
@@ -40,20 +39,6 @@ def run_one(seed: int, scenario: str) -> dict:
             "at_true": bool(steps and steps[0].date == STEP_DATE)}  # fmt: skip
 
 
-def _run(tasks, jobs):
-    if jobs <= 1:
-        return [run_one(*t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(run_one, *zip(*tasks), chunksize=2))
-
-
-def _rate(flags) -> str:
-    p, n = float(np.mean(flags)) if len(flags) else math.nan, len(flags)
-    return f"{p:.3f} ± {math.sqrt(p * (1 - p) / max(n, 1)):.3f}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m aqf.experiments.step_choice", description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs=2, default=[4000, 4100], metavar=("FIRST", "STOP"))
@@ -62,14 +47,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     seeds = range(*args.seeds)
     scenarios = ("step", "steady")
-    rows = _run([(s, sc) for sc in scenarios for s in seeds], args.jobs)
+    rows = run_tasks(run_one, [(s, sc) for sc in scenarios for s in seeds], args.jobs, chunksize=2)
     header = ["series", "n"] + [f"chosen {n}" for n in NAMES] + ["step chosen and at the true midnight",
                                                                  "chosen Ljung-Box p > 0.05"]  # fmt: skip
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header) if args.markdown else "  ".join(header))
     for i, scenario in enumerate(scenarios):
         group = rows[i * len(seeds) : (i + 1) * len(seeds)]
-        cells = [scenario, str(len(group))] + [_rate([g["chosen"] == n for g in group]) for n in NAMES]
-        cells += [_rate([g["chosen"] == "step" and g["at_true"] for g in group]), _rate([g["white"] for g in group])]
+        cells = [scenario, str(len(group))] + [rate([g["chosen"] == n for g in group]) for n in NAMES]
+        cells += [rate([g["chosen"] == "step" and g["at_true"] for g in group]), rate([g["white"] for g in group])]
         print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
     return 0
 

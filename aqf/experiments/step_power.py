@@ -31,12 +31,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 import numpy as np
 
 from .days import START, STEP, THETA_TRUE, simulate_week
+from ._runs import rate, run_tasks
 
 #: Index of the true midnight (days 3 -> 4) among a week's six candidates.
 TRUE_MIDNIGHT = 2
@@ -117,20 +117,6 @@ def analytic(seed: int = 0) -> dict:
             "false": float(np.mean(null_max > c))}  # fmt: skip
 
 
-def _run(tasks, jobs):
-    if jobs <= 1:
-        return [run_one(*t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(run_one, *zip(*tasks), chunksize=4))
-
-
-def _rate(flags) -> str:
-    p, n = float(np.mean(flags)), len(flags)
-    return f"{p:.3f} ± {math.sqrt(p * (1 - p) / n):.3f}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m aqf.experiments.step_power", description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs=2, default=[0, 100], metavar=("FIRST", "STOP"))
@@ -142,14 +128,14 @@ def main(argv=None) -> int:
     print(f"true theta: SE of the step at the true midnight {law['se']:.4f} C (z = {STEP / law['se']:.2f}); "
           f"threshold {law['threshold']:.2f}; normal law: pointwise {law['pointwise']:.3f}, "
           f"max-scan {law['scan']:.3f}, false step {law['false']:.3f}")  # fmt: skip
-    rows = _run([(s, sc) for sc in ("step", "steady") for s in seeds], args.jobs)
+    rows = run_tasks(run_one, [(s, sc) for sc in ("step", "steady") for s in seeds], args.jobs)
     step, steady = rows[: len(seeds)], rows[len(seeds) :]
     header = ["statistic", "n", "pointwise at the true midnight", "max-scan: step detected", "steady: false step",
               "threshold (median, steady)"]  # fmt: skip
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header) if args.markdown else "  ".join(header))
     for name in STATISTICS:
-        cells = [name, str(len(seeds)), _rate([r[name]["pointwise"] for r in step]),
-                 _rate([r[name]["scan"] for r in step]), _rate([r[name]["scan"] for r in steady]),
+        cells = [name, str(len(seeds)), rate([r[name]["pointwise"] for r in step]),
+                 rate([r[name]["scan"] for r in step]), rate([r[name]["scan"] for r in steady]),
                  f"{np.median([r[name]['threshold'] for r in steady]):.2f}"]  # fmt: skip
         print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells))
     for label, group in (("step", step), ("steady", steady)):

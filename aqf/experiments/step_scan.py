@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from .days import DAYS, N_DAY, START, STEP, THETA_TRUE, U_STAR, simulate_week
+from ._runs import run_tasks
 
 #: Seeds of the steady series of other lengths (disjoint from the weeks' 0..R-1).
 LENGTH_SEED0 = 2000
@@ -92,15 +93,6 @@ def run_one(seed: int, scenario: str, days: int, rates: tuple[float, ...], refit
     return out
 
 
-def _run(tasks: list[tuple], jobs: int) -> list[dict]:
-    if jobs <= 1:
-        return [run_one(*t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(run_one, *zip(*tasks), chunksize=4))
-
-
 def _cells(rows: list[dict], scenario: str) -> list[str]:
     rms = math.sqrt(sum(r["sq"] for r in rows) / sum(r["days"] for r in rows))
     detected = np.mean([r["detected"] for r in rows])
@@ -129,7 +121,7 @@ def main(argv=None) -> int:
     groups += [("steady", d, range(LENGTH_SEED0, LENGTH_SEED0 + args.length_replications), rates[:1])
                for d in args.lengths]  # fmt: skip
     tasks = [(s, scenario, days, rs, args.refit) for scenario, days, seeds, rs in groups for s in seeds]
-    results = iter(_run(tasks, args.jobs))
+    results = iter(run_tasks(run_one, tasks, args.jobs))
     header = ["route", "series", "days", "candidate midnights", "false-step rate", "n", "per-day RMS (C)",
               "95 % coverage", "step detected", "false step", "threshold (median)", "steps (median)", "CPU s per series (mean)"]  # fmt: skip
     print("| " + " | ".join(header) + " |" if args.markdown else "  ".join(header))

@@ -25,6 +25,7 @@ import sys
 import numpy as np
 
 from .days import N_DAY, START, STEP, THETA_TRUE, U_STAR
+from ._runs import rate, run_tasks
 
 DAYS = 14
 #: The 0-based first days of the two new levels (day 5 and day 10).
@@ -62,20 +63,6 @@ def run_one(seed: int, scenario: str) -> dict:
     return out
 
 
-def _run(tasks, jobs):
-    if jobs <= 1:
-        return [run_one(*t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(run_one, *zip(*tasks), chunksize=4))
-
-
-def _rate(flags) -> str:
-    p, n = float(np.mean(flags)), len(flags)
-    return f"{p:.3f} ± {math.sqrt(p * (1 - p) / n):.3f}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m aqf.experiments.two_steps", description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs=2, default=[3000, 3100], metavar=("FIRST", "STOP"))
@@ -84,7 +71,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     seeds = range(*args.seeds)
     scenarios = ("two steps", "steady")
-    rows = _run([(s, sc) for sc in scenarios for s in seeds], args.jobs)
+    rows = run_tasks(run_one, [(s, sc) for sc in scenarios for s in seeds], args.jobs)
     header = ["series", "max_steps", "n", "per-day RMS (C)", "both detected", "one detected", "false step",
               "steps (mean)"]  # fmt: skip
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header) if args.markdown else "  ".join(header))
@@ -94,9 +81,9 @@ def main(argv=None) -> int:
             r = [g[m] for g in group]
             rms = math.sqrt(sum(x["sq"] for x in r) / (DAYS * len(r)))
             cells = [scenario, str(m), str(len(r)), f"{rms:.4f}",
-                     "-" if scenario == "steady" else _rate([x["hits"] == 2 for x in r]),
-                     "-" if scenario == "steady" else _rate([x["hits"] == 1 for x in r]),
-                     _rate([x["false"] for x in r]), f"{np.mean([x['n_steps'] for x in r]):.2f}"]  # fmt: skip
+                     "-" if scenario == "steady" else rate([x["hits"] == 2 for x in r]),
+                     "-" if scenario == "steady" else rate([x["hits"] == 1 for x in r]),
+                     rate([x["false"] for x in r]), f"{np.mean([x['n_steps'] for x in r]):.2f}"]  # fmt: skip
             print("| " + " | ".join(cells) + " |" if args.markdown else "  ".join(cells), flush=True)
     return 0
 
