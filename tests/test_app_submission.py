@@ -4,24 +4,12 @@ no series, job, batch or webhook behind and submits nothing (SQLite and PostgreS
 from __future__ import annotations
 
 import base64
-import os
 import uuid
 
 import pytest
 
 from app_helpers import NullExecutor, csv_text, new_key, simulated, skip_unless_ci
-
-PG_URL = os.environ.get("AQF_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-
-
-def _pg_reason() -> str | None:
-    try:
-        import psycopg
-
-        with psycopg.connect(PG_URL.replace("postgresql+psycopg", "postgresql"), connect_timeout=3):
-            return None
-    except Exception as e:  # noqa: BLE001
-        return f"PostgreSQL not reachable at {PG_URL}: {e}"
+from test_app_store import PG_URL, _pg_available
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
@@ -36,7 +24,7 @@ def service(request, tmp_path):
     if request.param == "sqlite":
         url, schema = f"sqlite:///{tmp_path / 'api.sqlite3'}", None
     else:
-        reason = _pg_reason()
+        reason = _pg_available()
         if reason:
             skip_unless_ci(reason)
         url, schema = PG_URL, f"aqf_test_{uuid.uuid4().hex[:12]}"

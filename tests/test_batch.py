@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -10,6 +9,7 @@ import pytest
 import aqf
 from aqf.errors import InputError, SeriesTooShortError
 from constants import THETA_TRUE, U_STAR
+from fit_equality import assert_fit_equal
 
 
 def _series(n, N=288):
@@ -21,17 +21,6 @@ def _series(n, N=288):
             z[40:70] = np.nan  # a gap
         out.append(z)
     return out
-
-
-def _assert_fit_equal(a, b):
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray):
-            assert np.array_equal(x, y, equal_nan=True), f.name
-        elif isinstance(x, float):
-            assert x == y or (np.isnan(x) and np.isnan(y)), f.name
-        else:
-            assert x == y, f.name
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +35,7 @@ def test_identify_many_equals_one_by_one(series, method):
     many = aqf.identify_many(model, series, method=method, n_jobs=2, chunksize=2)
     assert len(many) == len(series)
     for a, b in zip(one, many):
-        _assert_fit_equal(a, b)
+        assert_fit_equal(a, b)
 
 
 def test_chunking_and_jobs_do_not_change_results(series):
@@ -56,9 +45,9 @@ def test_chunking_and_jobs_do_not_change_results(series):
     c = aqf.identify_many(model, series[:4], n_jobs=2, chunksize=1, burn_in=2)
     d = aqf.identify_many(model, series[:4], n_jobs=2, burn_in=2, mp_context="forkserver")
     for x, y, w, v in zip(a, b, c, d):
-        _assert_fit_equal(x, y)
-        _assert_fit_equal(x, w)
-        _assert_fit_equal(x, v)
+        assert_fit_equal(x, y)
+        assert_fit_equal(x, w)
+        assert_fit_equal(x, v)
 
 
 def test_errors_raise_or_return_in_order(series):
@@ -70,7 +59,7 @@ def test_errors_raise_or_return_in_order(series):
     out = aqf.identify_many(model, items, n_jobs=2, chunksize=1, errors="return")
     assert isinstance(out[0], aqf.FitResult) and isinstance(out[2], aqf.FitResult)
     assert isinstance(out[1], SeriesTooShortError)
-    _assert_fit_equal(out[2], aqf.identify(model, series[1]))
+    assert_fit_equal(out[2], aqf.identify(model, series[1]))
 
 
 def test_existing_executor_and_edge_cases(series):
@@ -81,7 +70,7 @@ def test_existing_executor_and_edge_cases(series):
     with ProcessPoolExecutor(max_workers=2, initializer=aqf.warmup) as ex:
         out = aqf.identify_many(model, series[:3], executor=ex)
     for a, z in zip(out, series[:3]):
-        _assert_fit_equal(a, aqf.identify(model, z))
+        assert_fit_equal(a, aqf.identify(model, z))
     for bad in (dict(n_jobs=0), dict(chunksize=0), dict(errors="ignore")):
         with pytest.raises(InputError):
             aqf.identify_many(model, series[:2], **bad)

@@ -7,7 +7,6 @@ floats by ==), every failing subject must fail with the same exception, in its p
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 
 import numpy as np
@@ -20,22 +19,11 @@ from aqf._lockstep_driver import run_in_lockstep
 from aqf.objective import Objective, evaluate_many
 from aqf.options import OPTIMIZERS
 from constants import THETA0, THETA_TRUE, U_STAR
+from fit_equality import assert_fit_equal
 
 #: A truth where sigma^2 >> R saturates the gain and the AQF's scale fallback often runs
 #: (tests/test_identify.py, test_aqf_scale_fallback_when_the_gain_saturates).
 THETA_SATURATED = np.array([0.05, 0.5])
-
-
-def _assert_fit_equal(a, b):
-    assert type(a) is type(b)
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray):
-            assert np.array_equal(x, y, equal_nan=True), f.name
-        elif isinstance(x, float):
-            assert x == y or (np.isnan(x) and np.isnan(y)), f.name
-        else:
-            assert x == y, f.name
 
 
 def _one_by_one(calls):
@@ -53,7 +41,7 @@ def _assert_outcomes_equal(lockstep, alone):
     for (status, value), (status_alone, value_alone) in zip(lockstep, alone):
         assert status == status_alone, (value, value_alone)
         if status == "ok":
-            _assert_fit_equal(value, value_alone)
+            assert_fit_equal(value, value_alone)
         else:
             assert type(value) is type(value_alone) and value.args == value_alone.args
 
