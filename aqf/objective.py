@@ -122,6 +122,11 @@ class Objective:
     def _with_condition(self) -> bool:
         return self.method == "aqf" and self.problem.model.noise_parameter is not None
 
+    @property
+    def _lane_objective(self) -> str:
+        """What a compiled lane computes for this objective (:data:`aqf._lockstep.OBJECTIVES`)."""
+        return "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
+
     def value_only(self, u: np.ndarray) -> float:
         """Objective without sensitivities (for the search); inf outside the domain."""
         theta = np.exp(u)
@@ -167,10 +172,9 @@ class Objective:
             systems.append(system)
             lanes.append(i)
         if systems:
-            kind = "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
             v, _ = self._lockstep_values(
                 systems, np.broadcast_to(z, (len(systems),) + z.shape), self.problem.structure.rows,
-                objective=kind, burn_in=self.burn_in, weight=CONDITION_WEIGHT,
+                objective=self._lane_objective, burn_in=self.burn_in, weight=CONDITION_WEIGHT,
             )  # fmt: skip
             v[~np.isfinite(v)] = np.inf
             values[lanes] = v
@@ -251,8 +255,8 @@ class Objective:
         the burn-in), or None when the compiled full pass does not cover it."""
         if packed is None or uses_reference() or self.method not in ("aqf", "mle"):
             return None
-        kind = "mle" if self.method == "mle" else ("aqf+condition" if self._with_condition else "aqf")
-        return (self.problem.z.shape, packed.shape[0], kind, self.problem.structure.rows, self.burn_in)
+        return (self.problem.z.shape, packed.shape[0], self._lane_objective, self.problem.structure.rows,
+                self.burn_in)
 
     def loglikelihood_gradient(self, theta: np.ndarray) -> np.ndarray:
         """d log L / dtheta at theta exactly (not through u), one counted pass."""
